@@ -1,0 +1,7 @@
+"""jaxdem: differentiable 3D DEM in JAX for polyhedral particles.
+
+Stages live in sub-packages (shapes, geometry, data, ...). Importing `jaxdem` itself stays light
+(no JAX), so worker processes of the exact-geometry pool start fast.
+"""
+
+__version__ = "0.1.0"
