@@ -24,7 +24,7 @@ def _area(v: NDArray, f: NDArray) -> float:
 
 
 def remesh(vertices: NDArray, faces: NDArray, n_vertices: int, feature_angle_deg: float | None = 30.0,
-           iterations: int = 20, max_tries: int = 6) -> tuple[NDArray, NDArray]:
+           iterations: int = 20, max_tries: int = 12) -> tuple[NDArray, NDArray]:
     """Remesh a closed surface to about `n_vertices` uniform triangles (within 2 %)."""
     import gpytoolbox as gp
 
@@ -33,6 +33,7 @@ def remesh(vertices: NDArray, faces: NDArray, n_vertices: int, feature_angle_deg
     v = np.array(vertices, dtype=np.float64, order="C")
     f = np.array(faces, dtype=np.int32, order="C")
     h = _edge_length_for(_area(v, f), n_vertices)
+    lo, hi = 0.0, np.inf  # bracket on h: counts fall as h grows
     best: tuple[float, NDArray, NDArray] | None = None
     for _ in range(max_tries):
         u, g = gp.remesh_botsch(
@@ -46,6 +47,7 @@ def remesh(vertices: NDArray, faces: NDArray, n_vertices: int, feature_angle_deg
             best = (err, u, g)
         if abs(err) <= _TOL:
             break
-        h *= np.sqrt(len(u) / n_vertices)
+        lo, hi = (h, hi) if err > 0 else (lo, h)
+        h = 0.5 * (lo + hi) if lo > 0 and np.isfinite(hi) else h * np.sqrt(len(u) / n_vertices)
     assert best is not None
     return np.asarray(best[1], np.float64), np.asarray(best[2], np.int64)

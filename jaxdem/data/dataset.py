@@ -1,0 +1,219 @@
+"""Sharded contact datasets: generation over worker processes, atomic shards, resume, loading.
+
+Layout of a dataset directory:
+    meta.json          shape hash and description, kind, seed, sampler version, feature names,
+                       sampling bounds, sample and shard counts
+    shape.npz          the canonical mesh the samples were made with
+    shard_00000.npz    inputs (n, k) and one array per output field, written atomically
+
+Shard k depends only on (seed, kind, k), so a killed run resumes by making the missing shards
+and the result equals an uninterrupted run, whatever the number of workers.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..geometry.exact import FIELDS, _kernel, _pose_matrices, default_workers
+from ..shapes import Shape
+from .sampling import INPUTS, KINDS, SAMPLER_VERSION, pb_bounds, pp_bounds, sample_pb, sample_pp, shard_rng
+
+OUTPUT_COLUMNS = {
+    "flag": ["flag"], "volume": ["volume"], "area": ["area"],
+    "point": ["point_x", "point_y", "point_z"], "normal": ["normal_x", "normal_y", "normal_z"],
+    "centroid": ["centroid_x", "centroid_y", "centroid_z"],
+    "S": ["S_x", "S_y", "S_z"], "G": ["G_x", "G_y", "G_z"],
+}
+
+
+def _atomic_write(path: Path, write) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "wb") as fh:
+        write(fh)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def _write_json(path: Path, obj: dict) -> None:
+    _atomic_write(path, lambda fh: fh.write(json.dumps(obj, indent=1, sort_keys=True).encode()))
+
+
+def shard_path(out: Path, index: int) -> Path:
+    return out / f"shard_{index:05d}.npz"
+
+
+def _shard_sizes(samples: int, shard_size: int) -> list[int]:
+    full, rest = divmod(samples, shard_size)
+    return [shard_size] * full + ([rest] if rest else [])
+
+
+def compute_outputs(shape: Shape, kind: str, inputs: NDArray) -> dict[str, NDArray]:
+    """Exact contact fields for sampled inputs, in this process."""
+    k = _kernel(shape, None, 1.0)
+    if kind == "pp":
+        rows = [k.pair(m) for m in _pose_matrices(inputs[:, :3], inputs[:, 3:7])]
+    else:
+        rows = [k.plane(x[:3], x[3]) for x in inputs]
+    cols = list(zip(*rows))
+    return {name: np.asarray(c, dtype=bool if name == "flag" else np.float64)
+            for name, c in zip(FIELDS, cols)}
+
+
+def _make_shard(job: tuple) -> tuple[int, int, int]:
+    """Worker: sample, compute and atomically write shard `index`; returns (index, n, contacts)."""
+    shape, kind, seed, index, n, bounds, out = job
+    rng = shard_rng(seed, kind, index)
+    inputs = (sample_pp if kind == "pp" else sample_pb)(rng, n, *bounds)
+    outputs = compute_outputs(shape, kind, inputs)
+    _atomic_write(shard_path(Path(out), index),
+                  lambda fh: np.savez(fh, inputs=inputs, **outputs))
+    return index, n, int(outputs["flag"].sum())
+
+
+def _shard_ok(path: Path, n: int) -> bool:
+    try:
+        with np.load(path) as z:
+            return z["inputs"].shape[0] == n and all(f in z for f in FIELDS)
+    except Exception:  # truncated or foreign file: remake it
+        return False
+
+
+def _meta(shape: Shape, kind: str, samples: int, seed: int, shard_size: int) -> dict[str, Any]:
+    bounds = pp_bounds(shape) if kind == "pp" else pb_bounds(shape)
+    return {
+        "format": "jaxdem-contact-dataset/1", "kind": kind, "seed": int(seed),
+        "samples": int(samples), "shard_size": int(shard_size), "sampler_version": SAMPLER_VERSION,
+        "shape_hash": shape.hash, "n_vertices": shape.n_vertices, "shape": shape.describe(),
+        "input_names": INPUTS[kind], "output_names": OUTPUT_COLUMNS, "bounds": list(bounds),
+        "frame": "object particle canonical frame, unit size (d_eq = 1)",
+    }
+
+
+_IDENTITY_KEYS = ("format", "kind", "seed", "shard_size", "sampler_version", "shape_hash")
+
+
+def generate_dataset(shape: Shape, kind: str, samples: int, seed: int, out: str | Path,
+                     workers: int | None = None, shard_size: int = 10000,
+                     progress: bool = True) -> dict[str, Any]:
+    """Make (or resume) a dataset; returns a summary (contact fraction, ranges, samples/s)."""
+    if kind not in KINDS:
+        raise ValueError(f"unknown kind {kind!r}: use 'pp' (particle-particle) or 'pb' (boundary)")
+    if samples <= 0 or shard_size <= 0:
+        raise ValueError(f"samples ({samples}) and shard size ({shard_size}) must be positive")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    meta = _meta(shape, kind, samples, seed, shard_size)
+    old = out / "meta.json"
+    if old.exists():
+        prev = json.loads(old.read_text())
+        diff = [k for k in _IDENTITY_KEYS if prev.get(k) != meta[k]]
+        if diff:
+            raise ValueError(f"{out} already holds a different dataset (differs in {', '.join(diff)}): "
+                             "choose another --out or delete the directory")
+    for stale in out.glob(".shard_*.tmp-*"):
+        stale.unlink()  # leftovers of a killed run
+    _write_json(old, meta)
+    if not (out / "shape.npz").exists():
+        _atomic_write(out / "shape.npz", shape.save)
+
+    sizes = _shard_sizes(samples, shard_size)
+    todo = [(i, n) for i, n in enumerate(sizes) if not _shard_ok(shard_path(out, i), n)]
+    for extra in sorted(out.glob("shard_*.npz"))[len(sizes):]:
+        extra.unlink()  # the dataset was made larger before
+    done = samples - sum(n for _, n in todo)
+    jobs = [(shape, kind, seed, i, n, meta["bounds"], str(out)) for i, n in todo]
+    w = max(1, min(default_workers() if workers is None else int(workers), len(jobs)))
+    t0 = time.perf_counter()
+    _run_jobs(jobs, w, samples, done, progress)
+    seconds = time.perf_counter() - t0
+    summary = summarize(load_dataset(out))
+    summary.update(new_samples=samples - done, seconds=seconds, workers=w,
+                   samples_per_s=(samples - done) / seconds if samples > done else float("nan"))
+    return summary
+
+
+def _run_jobs(jobs: list[tuple], workers: int, total: int, done: int, progress: bool) -> None:
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, initial=done, unit="samples", disable=not progress, smoothing=0.1)
+    if workers <= 1:
+        for job in jobs:
+            bar.update(_make_shard(job)[1])
+    else:
+        import multiprocessing as mp
+        import sys
+
+        ctx = mp.get_context("spawn" if "jax" in sys.modules else "fork")
+        with ctx.Pool(workers) as pool:
+            for _, n, _ in pool.imap_unordered(_make_shard, jobs):
+                bar.update(n)
+    bar.close()
+
+
+@dataclass(frozen=True)
+class Dataset:
+    """A loaded dataset: metadata, inputs (N, k) and output fields (flag, volume, ...)."""
+
+    meta: dict[str, Any]
+    inputs: NDArray[np.float64]
+    outputs: dict[str, NDArray]
+    path: Path
+
+    @property
+    def kind(self) -> str:
+        return self.meta["kind"]
+
+    @property
+    def shape(self) -> Shape:
+        return Shape.load(self.path / "shape.npz")
+
+    def __len__(self) -> int:
+        return len(self.inputs)
+
+
+def iter_shards(path: str | Path) -> Iterator[dict[str, NDArray]]:
+    path = Path(path)
+    meta = json.loads((path / "meta.json").read_text())
+    for i, n in enumerate(_shard_sizes(meta["samples"], meta["shard_size"])):
+        p = shard_path(path, i)
+        if not _shard_ok(p, n):
+            raise ValueError(f"{p} is missing or incomplete: rerun the same `jaxdem dataset` "
+                             "command to resume")
+        with np.load(p) as z:
+            yield {k: z[k] for k in z.files}
+
+
+def load_dataset(path: str | Path) -> Dataset:
+    """Load every shard of a dataset directory into memory."""
+    path = Path(path)
+    if not (path / "meta.json").is_file():
+        raise ValueError(f"{path} is not a jaxdem dataset (no meta.json)")
+    meta = json.loads((path / "meta.json").read_text())
+    shards = list(iter_shards(path))
+    inputs = np.concatenate([s["inputs"] for s in shards])
+    outputs = {f: np.concatenate([s[f] for s in shards]) for f in FIELDS}
+    return Dataset(meta, inputs, outputs, path)
+
+
+def summarize(ds: Dataset) -> dict[str, Any]:
+    """Contact fraction and feature ranges over the contacts (what the nets must learn)."""
+    flag = ds.outputs["flag"]
+    ranges = {}
+    for name, cols in OUTPUT_COLUMNS.items():
+        if name == "flag":
+            continue
+        x = ds.outputs[name][flag].reshape(int(flag.sum()), -1)
+        for j, col in enumerate(cols):
+            ranges[col] = [float(x[:, j].min()), float(x[:, j].max())] if len(x) else [0.0, 0.0]
+    return {"path": str(ds.path), "kind": ds.kind, "samples": len(ds), "shape": ds.meta["shape"]["name"],
+            "n_vertices": ds.meta["n_vertices"], "shape_hash": ds.meta["shape_hash"],
+            "contact_fraction": float(flag.mean()), "ranges": ranges}
