@@ -139,8 +139,12 @@ def test_disjoint_poses():
     near = exact_pair_contact(s, s, [0.0, 0.0, 1.2], ID)
     assert np.linalg.norm([0, 0, 1.2]) < 2 * s.r_bound
     assert not near.flag and near.volume == 0
-    plane = exact_plane_contact(s, [0, 0, 1], s.r_bound + 0.01)
+    tip = s.vertices[np.argmax(np.linalg.norm(s.vertices, axis=1))]
+    u = tip / np.linalg.norm(tip)
+    plane = exact_plane_contact(s, u, s.r_bound + 0.01)
     assert not plane.flag and plane.volume == 0
+    grazing = exact_plane_contact(s, u, s.r_bound - 0.02)  # only the farthest corner reaches
+    assert grazing.flag and 0 < grazing.volume < 1e-3
 
 
 def test_full_inclusion_and_deep_overlap():

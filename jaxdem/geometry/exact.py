@@ -111,6 +111,7 @@ class _PairKernel:
         self.a = solid(shape_a, 1.0)
         self.b = solid(shape_b, float(scale_b))
         self.a_id, self.b_id = self.a.original_id(), self.b.original_id()
+        self.r_a = shape_a.r_bound
         self.reach = shape_a.r_bound + scale_b * shape_b.r_bound
 
     def pair(self, m: Array) -> tuple:
@@ -125,7 +126,7 @@ class _PairKernel:
 
     def plane(self, normal: Array, distance: float) -> tuple:
         """Contact of the half-space {x · normal >= distance}."""
-        if distance >= self.reach:
+        if distance >= self.r_a:  # plane beyond the bounding sphere
             return NO_CONTACT
         out = self.a.trim_by_plane(tuple(normal), float(distance)).to_mesh64()
         tri = np.asarray(out.tri_verts)
