@@ -71,7 +71,90 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--plot", default=None, help="write a statistics PNG here")
     d.add_argument("--json", action="store_true", help="print the summary as JSON")
     d.add_argument("--quiet", action="store_true", help="no progress bar")
+    t = sub.add_parser("train", help="train the classifier and regressor of one kind")
+    t.add_argument("--data", required=True, help="dataset directory from `jaxdem dataset`")
+    t.add_argument("--kind", choices=["pp", "pb"], required=True)
+    t.add_argument("--out", required=True, help="nets directory (created, extended or resumed)")
+    t.add_argument("--epochs", type=_positive("--epochs"), default=100)
+    t.add_argument("--batch-size", type=_positive("--batch-size"), default=128)
+    t.add_argument("--lr", type=float, default=1e-3)
+    t.add_argument("--patience", type=_positive("--patience"), default=10)
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--cls-width", type=_positive("--cls-width"), default=32)
+    t.add_argument("--cls-depth", type=_positive("--cls-depth"), default=5)
+    t.add_argument("--reg-width", type=_positive("--reg-width"), default=None,
+                   help="default 128 (pp) or 64 (pb), paper Table 1")
+    t.add_argument("--reg-depth", type=_positive("--reg-depth"), default=5)
+    t.add_argument("--activation", choices=["relu", "tanh", "silu", "gelu", "softplus"], default="silu")
+    t.add_argument("--quiet", action="store_true")
+
+    e = sub.add_parser("evaluate", help="accuracy and MAE of nets on datasets")
+    e.add_argument("--nets", required=True, help="nets directory from `jaxdem train`")
+    e.add_argument("--data", required=True, nargs="+", help="dataset directories (pp and/or pb)")
+    e.add_argument("--plots", default=None, help="directory for predicted-vs-exact PNGs")
+    e.add_argument("--json", action="store_true")
     return parser
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from .data import load_dataset
+    from .nets import ContactNets, NetConfig, TrainConfig, train
+
+    ds = load_dataset(args.data)
+    if ds.kind != args.kind:
+        raise ValueError(f"{args.data} holds {ds.kind} samples, not {args.kind}: pass --kind {ds.kind}")
+    out = Path(args.out)
+    bundle = ContactNets.load(out) if (out / "meta.json").exists() else None
+    if bundle is not None and bundle.shape_hash != ds.meta["shape_hash"]:
+        raise ValueError(f"{out} holds nets for shape {bundle.shape_hash}, the data is for "
+                         f"{ds.meta['shape_hash']}: choose another --out")
+    reg_w = args.reg_width or (128 if args.kind == "pp" else 64)
+    cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
+                      patience=args.patience, seed=args.seed,
+                      cls=NetConfig(args.cls_width, args.cls_depth, args.activation),
+                      reg=NetConfig(reg_w, args.reg_depth, args.activation))
+    net, info = train(ds, cfg, ckpt=out / f"train_{args.kind}", progress=not args.quiet)
+    nets = dict(bundle.nets) if bundle else {}
+    meta = dict(bundle.meta) if bundle else {}
+    nets[args.kind] = net
+    history = info.pop("history")
+    meta.setdefault("training", {})[args.kind] = info
+    meta["shape"] = ds.meta["shape"]
+    ContactNets(ds.meta["shape_hash"], nets, meta).save(out)
+    (out / f"epochs_{args.kind}.json").write_text(json.dumps(history, indent=1))
+    last = history[-1] if history else {}
+    print(f"{args.kind} nets -> {out}: {info['epochs_run']} epochs, best held-out loss "
+          f"{info['best_val_loss']:.5f}, last epoch {last.get('seconds', 0):.2f} s")
+    return 0
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from .data import load_dataset
+    from .nets import ContactNets, evaluate
+    from .nets.plot import plot_predictions
+
+    nets = ContactNets.load(args.nets)
+    report = {}
+    for d in args.data:
+        ds = load_dataset(d)
+        if ds.meta["shape_hash"] != nets.shape_hash:
+            raise ValueError(f"{d} was made for shape {ds.meta['shape_hash']}, the nets for "
+                             f"{nets.shape_hash}: evaluate on data of the same shape")
+        net = nets._net(ds.kind)
+        report[ds.kind] = evaluate(net, ds)
+        if args.plots:
+            report[ds.kind]["plot"] = str(plot_predictions(net, ds, Path(args.plots) / f"{ds.kind}.png"))
+    if args.json:
+        print(json.dumps(report, indent=1))
+    else:
+        for kind, r in report.items():
+            print(f"{kind}: accuracy {r['accuracy']:.2f} %, mean MAE {r['mae_mean']:.3e} "
+                  f"on {r['contacts']} contacts of {r['samples']}")
+    return 0
 
 
 def cmd_dataset(args: argparse.Namespace) -> int:
@@ -99,7 +182,7 @@ def cmd_dataset(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS = {"dataset": cmd_dataset}
+COMMANDS = {"dataset": cmd_dataset, "train": cmd_train, "evaluate": cmd_evaluate}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

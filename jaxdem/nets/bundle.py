@@ -1,0 +1,92 @@
+"""`ContactNets`: the nets of one shape (pp and/or pb) with metadata, saved and loaded by orbax.
+
+Layout of a checkpoint directory:
+    meta.json   shape hash, per-kind architecture, training description and metrics
+    pp/, pb/    orbax checkpoints of each ContactNet's state (weights and normalisation)
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import jax
+from flax import nnx
+
+from ..shapes import Shape
+from .model import ContactNet, NetConfig, pair_features, plane_features
+
+FORMAT = "jaxdem-contact-nets/1"
+
+
+@dataclass
+class ContactNets:
+    """Nets for one shape. `predict_pair` / `predict_plane` are pure JAX (jit- and vmap-able)."""
+
+    shape_hash: str
+    nets: dict[str, ContactNet]
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def predict_pair(self, rel_pos: jax.Array, rel_quat: jax.Array) -> dict[str, jax.Array]:
+        """B's pose in A's unit frame -> flag probability, volume, area, point, normal."""
+        return self._net("pp").predict(pair_features(rel_pos, rel_quat))
+
+    def predict_plane(self, normal: jax.Array, distance: jax.Array) -> dict[str, jax.Array]:
+        """Plane {x . n >= d} in the particle's unit frame -> the same fields."""
+        return self._net("pb").predict(plane_features(normal, distance))
+
+    def _net(self, kind: str) -> ContactNet:
+        if kind not in self.nets:
+            raise ValueError(f"these nets hold no {kind!r} model (have {sorted(self.nets)}): "
+                             f"train one with `jaxdem train --kind {kind}`")
+        return self.nets[kind]
+
+    def check_shape(self, shape: Shape) -> None:
+        if shape.hash != self.shape_hash:
+            raise ValueError(f"nets were trained for shape {self.shape_hash}, not {shape.hash} "
+                             f"({shape.name}): train nets for this shape or load the matching ones")
+
+    def save(self, path: str | Path) -> Path:
+        import orbax.checkpoint as ocp
+
+        path = Path(path).resolve()
+        path.mkdir(parents=True, exist_ok=True)
+        io = ocp.StandardCheckpointer()
+        for kind, net in self.nets.items():
+            io.save(path / kind, nnx.state(net), force=True)
+        io.wait_until_finished()
+        meta = {**self.meta, "format": FORMAT, "shape_hash": self.shape_hash,
+                "kinds": {k: {"cls": _cfg(n.classifier), "reg": _cfg(n.regressor)}
+                          for k, n in self.nets.items()}}
+        tmp = path / ".meta.json.tmp"
+        tmp.write_text(json.dumps(meta, indent=1, sort_keys=True))
+        os.replace(tmp, path / "meta.json")
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path, shape: Shape | None = None) -> "ContactNets":
+        """Restore; with `shape`, refuse nets trained for another shape."""
+        import orbax.checkpoint as ocp
+
+        path = Path(path).resolve()
+        if not (path / "meta.json").is_file():
+            raise ValueError(f"{path} is not a jaxdem nets checkpoint (no meta.json)")
+        meta = json.loads((path / "meta.json").read_text())
+        io = ocp.StandardCheckpointer()
+        nets = {}
+        for kind, cfg in meta["kinds"].items():
+            c, r = NetConfig(**cfg["cls"]), NetConfig(**cfg["reg"])
+            abstract = nnx.eval_shape(lambda: ContactNet(kind, c, r, nnx.Rngs(0)))
+            gdef, state = nnx.split(abstract)
+            nets[kind] = nnx.merge(gdef, io.restore(path / kind, state))
+        out = cls(meta["shape_hash"], nets, meta)
+        if shape is not None:
+            out.check_shape(shape)
+        return out
+
+
+def _cfg(mlp) -> dict:
+    return {"width": int(mlp.out.in_features), "depth": len(mlp.hidden), "activation": mlp.activation}

@@ -1,0 +1,116 @@
+"""Flax (nnx) contact nets: input features, normalised MLPs, target transforms (DESIGN §4).
+
+Per interaction kind a classifier (LogSoftmax over {no contact, contact}) and a regressor
+(linear output). Inputs are featurised in the object's canonical frame:
+  pp: cue position (3), centre distance |p| (1), rotation as the first two columns of R(q_rel)
+      (a continuous 6D representation: quaternions have the q/-q seam the nets would have to learn)
+  pb: plane normal (3), distance (1).
+Regressor targets: sqrt(V) and sqrt(A) (small contacts span decades in V; the square root
+spreads them and keeps V = y^2 >= 0), contact point (3) and, for pp, normal (3).
+Input and output normalisation statistics are nnx Variables, saved with the weights.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import jax
+import jax.numpy as jnp
+from flax import nnx
+
+ACTIVATIONS = {"relu": nnx.relu, "tanh": jnp.tanh, "silu": nnx.silu, "gelu": nnx.gelu,
+               "softplus": nnx.softplus}
+N_FEATURES = {"pp": 10, "pb": 4}
+TARGETS = {"pp": ["sqrt_volume", "sqrt_area", "point_x", "point_y", "point_z",
+                  "normal_x", "normal_y", "normal_z"],
+           "pb": ["sqrt_volume", "sqrt_area", "point_x", "point_y", "point_z"]}
+
+
+@dataclass(frozen=True)
+class NetConfig:
+    """Architecture of one MLP (paper Table 1: cls 5x32, reg pp 5x128, reg pb 5x64)."""
+
+    width: int
+    depth: int
+    activation: str = "silu"
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def quat_to_matrix(q: jax.Array) -> jax.Array:
+    q = q / jnp.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return jnp.stack([
+        jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        jnp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+    ], -2)
+
+
+def pair_features(rel_pos: jax.Array, rel_quat: jax.Array) -> jax.Array:
+    """(…, 10) features of B's pose in A's unit frame."""
+    r = quat_to_matrix(rel_quat)
+    dist = jnp.linalg.norm(rel_pos, axis=-1, keepdims=True)
+    return jnp.concatenate([rel_pos, dist, r[..., :, 0], r[..., :, 1]], axis=-1)
+
+
+def plane_features(normal: jax.Array, distance: jax.Array) -> jax.Array:
+    """(…, 4) features of a plane: unit normal and distance."""
+    n = normal / jnp.linalg.norm(normal, axis=-1, keepdims=True)
+    return jnp.concatenate([n, jnp.asarray(distance)[..., None]], axis=-1)
+
+
+class MLP(nnx.Module):
+    """depth hidden layers of `width`, normalised inputs and outputs."""
+
+    def __init__(self, n_in: int, n_out: int, cfg: NetConfig, rngs: nnx.Rngs):
+        dims = [n_in] + [cfg.width] * cfg.depth
+        self.hidden = nnx.List([nnx.Linear(a, b, rngs=rngs) for a, b in zip(dims[:-1], dims[1:])])
+        self.out = nnx.Linear(dims[-1], n_out, rngs=rngs)
+        self.activation = cfg.activation
+        self.x_mean, self.x_std = nnx.Variable(jnp.zeros(n_in)), nnx.Variable(jnp.ones(n_in))
+        self.y_mean, self.y_std = nnx.Variable(jnp.zeros(n_out)), nnx.Variable(jnp.ones(n_out))
+
+    def raw(self, x: jax.Array) -> jax.Array:
+        """Output in normalised units (what the loss sees)."""
+        act = ACTIVATIONS[self.activation]
+        h = (x - self.x_mean[...]) / self.x_std[...]
+        for layer in self.hidden:
+            h = act(layer(h))
+        return self.out(h)
+
+    def __call__(self, x: jax.Array) -> jax.Array:
+        return self.raw(x) * self.y_std[...] + self.y_mean[...]
+
+
+class ContactNet(nnx.Module):
+    """Classifier + regressor for one interaction kind ('pp' or 'pb')."""
+
+    def __init__(self, kind: str, cls: NetConfig, reg: NetConfig, rngs: nnx.Rngs):
+        if kind not in N_FEATURES:
+            raise ValueError(f"unknown kind {kind!r}: use 'pp' or 'pb'")
+        self.kind = kind
+        self.classifier = MLP(N_FEATURES[kind], 2, cls, rngs)
+        self.regressor = MLP(N_FEATURES[kind], len(TARGETS[kind]), reg, rngs)
+
+    def log_probs(self, feats: jax.Array) -> jax.Array:
+        return jax.nn.log_softmax(self.classifier.raw(feats), axis=-1)
+
+    def predict(self, feats: jax.Array) -> dict[str, jax.Array]:
+        """Contact fields in the unit frame (same names as the exact geometry)."""
+        p = jnp.exp(self.log_probs(feats)[..., 1])
+        y = self.regressor(feats)
+        out = {"flag": p, "volume": jnp.square(jnp.maximum(y[..., 0], 0.0)),
+               "area": jnp.square(jnp.maximum(y[..., 1], 0.0)), "point": y[..., 2:5]}
+        if self.kind == "pp":
+            n = y[..., 5:8]
+            out["normal"] = n / jnp.maximum(jnp.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
+        else:
+            out["normal"] = feats[..., :3]  # a plane contact's normal is the plane's, exactly
+        return out
+
+
+def default_configs(kind: str) -> tuple[NetConfig, NetConfig]:
+    """Table 1 sizes: classifier 5x32; regressor 5x128 (pp) or 5x64 (pb)."""
+    return NetConfig(32, 5), NetConfig(128 if kind == "pp" else 64, 5)

@@ -1,0 +1,202 @@
+"""Training (optax Adam, cosine schedule, early stopping, resumable orbax checkpoints) and
+evaluation of contact nets on a dataset made by `jaxdem dataset`.
+
+Classifier loss: negative log-likelihood on all samples. Regressor loss: mean squared error in
+normalised target units on the contacts only (a non-contact has no geometry to learn). One
+`lax.scan` over an epoch's batches keeps Python out of the inner loop.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import nnx
+
+from ..data import Dataset
+from .model import TARGETS, ContactNet, NetConfig, default_configs, pair_features, plane_features
+
+MAE_FEATURES = {"pp": ["volume", "area", "point_x", "point_y", "point_z",
+                       "normal_x", "normal_y", "normal_z"],
+                "pb": ["volume", "area", "point_x", "point_y", "point_z"]}
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Defaults follow the paper's Table 1 (100 epochs, batch 128, 10 % held out)."""
+
+    epochs: int = 100
+    batch_size: int = 128
+    lr: float = 1e-3
+    lr_final: float = 1e-5
+    holdout: float = 0.1
+    patience: int = 10
+    seed: int = 0
+    cls: NetConfig | None = None
+    reg: NetConfig | None = None
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def features_targets(ds: Dataset) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(features, labels, regression targets) as float32/int32 arrays."""
+    x, o = ds.inputs, ds.outputs
+    if ds.kind == "pp":
+        f = pair_features(jnp.asarray(x[:, :3]), jnp.asarray(x[:, 3:7]))
+        y = np.concatenate([np.sqrt(o["volume"])[:, None], np.sqrt(o["area"])[:, None],
+                            o["point"], o["normal"]], axis=1)
+    else:
+        f = plane_features(jnp.asarray(x[:, :3]), jnp.asarray(x[:, 3]))
+        y = np.concatenate([np.sqrt(o["volume"])[:, None], np.sqrt(o["area"])[:, None],
+                            o["point"]], axis=1)
+    return np.asarray(f, np.float32), o["flag"].astype(np.int32), y.astype(np.float32)
+
+
+def split_indices(n: int, holdout: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    perm = np.random.default_rng(seed).permutation(n)
+    k = max(1, int(round(holdout * n)))
+    return perm[k:], perm[:k]
+
+
+def _set_normalisation(net: ContactNet, f: np.ndarray, lab: np.ndarray, y: np.ndarray) -> None:
+    for mlp in (net.classifier, net.regressor):
+        mlp.x_mean[...] = jnp.asarray(f.mean(0))
+        mlp.x_std[...] = jnp.asarray(f.std(0) + 1e-6)
+    yc = y[lab == 1]
+    net.regressor.y_mean[...] = jnp.asarray(yc.mean(0))
+    net.regressor.y_std[...] = jnp.asarray(yc.std(0) + 1e-6)
+
+
+def _loss(params, gdef, rest, x, lab, y):
+    net = nnx.merge(gdef, params, rest)
+    nll = -jnp.take_along_axis(net.log_probs(x), lab[:, None], axis=1).mean()
+    reg = net.regressor
+    z = (y - reg.y_mean[...]) / reg.y_std[...]
+    m = lab.astype(x.dtype)
+    mse = (jnp.square(reg.raw(x) - z).mean(axis=1) * m).sum() / jnp.maximum(m.sum(), 1.0)
+    return nll + mse, (nll, mse)
+
+
+def _ckpt_io():
+    import orbax.checkpoint as ocp
+
+    return ocp.StandardCheckpointer()
+
+
+def train(ds: Dataset, cfg: TrainConfig = TrainConfig(), ckpt: str | Path | None = None,
+          progress: bool = True, log=print, stop_after: int | None = None
+          ) -> tuple[ContactNet, dict[str, Any]]:
+    """Train classifier and regressor of `ds.kind`; resumes from `ckpt` if it holds a run.
+
+    `stop_after` ends this call after that many epochs in total (the run resumes later from
+    `ckpt`), for jobs that must fit a time slot.
+    """
+    kind = ds.kind
+    cls_cfg, reg_cfg = cfg.cls or default_configs(kind)[0], cfg.reg or default_configs(kind)[1]
+    f, lab, y = features_targets(ds)
+    tr, va = split_indices(len(f), cfg.holdout, cfg.seed)
+    if lab[tr].sum() == 0:
+        raise ValueError("the training split holds no contacts: generate more samples")
+    net = ContactNet(kind, cls_cfg, reg_cfg, nnx.Rngs(cfg.seed))
+    _set_normalisation(net, f[tr], lab[tr], y[tr])
+    gdef, params, rest = nnx.split(net, nnx.Param, ...)
+    n_batches = len(tr) // cfg.batch_size
+    if n_batches == 0:
+        raise ValueError(f"{len(tr)} training samples are fewer than one batch of {cfg.batch_size}")
+    sched = optax.cosine_decay_schedule(cfg.lr, cfg.epochs * n_batches, cfg.lr_final / cfg.lr)
+    tx = optax.adam(sched)
+    opt_state = tx.init(params)
+    state = {"epoch": 0, "best": float("inf"), "bad": 0, "history": []}
+    best_params = params
+    ckpt = Path(ckpt).resolve() if ckpt else None
+    if ckpt and (ckpt / "train_state.json").exists():
+        state = json.loads((ckpt / "train_state.json").read_text())
+        target = {"params": params, "opt": opt_state, "best": params}
+        got = _ckpt_io().restore(ckpt / "train_ckpt", target)
+        params, opt_state, best_params = got["params"], got["opt"], got["best"]
+        log(f"resumed from {ckpt} at epoch {state['epoch']}")
+
+    fx, lx, yx = jnp.asarray(f[va]), jnp.asarray(lab[va]), jnp.asarray(y[va])
+
+    @jax.jit
+    def run_epoch(params, opt_state, xb, lb, yb):
+        def body(carry, batch):
+            p, s = carry
+            (l, _), g = jax.value_and_grad(_loss, has_aux=True)(p, gdef, rest, *batch)
+            u, s = tx.update(g, s, p)
+            return (optax.apply_updates(p, u), s), l
+        (params, opt_state), losses = jax.lax.scan(body, (params, opt_state), (xb, lb, yb))
+        return params, opt_state, losses.mean()
+
+    val_loss = jax.jit(lambda p: _loss(p, gdef, rest, fx, lx, yx))
+    from tqdm import tqdm
+
+    bar = tqdm(total=cfg.epochs, initial=state["epoch"], unit="epoch", disable=not progress)
+    last = cfg.epochs if stop_after is None else min(cfg.epochs, stop_after)
+    while state["epoch"] < last and state["bad"] < cfg.patience:
+        t0 = time.perf_counter()
+        perm = np.random.default_rng([cfg.seed, state["epoch"]]).permutation(tr)
+        idx = perm[: n_batches * cfg.batch_size].reshape(n_batches, cfg.batch_size)
+        params, opt_state, tl = run_epoch(params, opt_state, f[idx], lab[idx], y[idx])
+        vl, (vn, vm) = val_loss(params)
+        rec = {"epoch": state["epoch"] + 1, "train_loss": float(tl), "val_loss": float(vl),
+               "val_nll": float(vn), "val_mse": float(vm), "seconds": time.perf_counter() - t0}
+        state["history"].append(rec)
+        state["epoch"] += 1
+        if rec["val_loss"] < state["best"]:
+            state["best"], state["bad"], best_params = rec["val_loss"], 0, params
+        else:
+            state["bad"] += 1
+        if ckpt:
+            _save_train_state(ckpt, params, opt_state, best_params, state)
+        bar.update(1)
+        bar.set_postfix(train=f"{rec['train_loss']:.4f}", val=f"{rec['val_loss']:.4f}")
+    bar.close()
+    net = nnx.merge(gdef, best_params, rest)
+    info = {"config": {**cfg.to_dict(), "cls": cls_cfg.to_dict(), "reg": reg_cfg.to_dict()},
+            "epochs_run": state["epoch"], "best_val_loss": state["best"],
+            "stopped_early": state["bad"] >= cfg.patience, "history": state["history"],
+            "train_samples": int(len(tr)), "holdout_samples": int(len(va)),
+            "data": {k: ds.meta[k] for k in ("kind", "seed", "samples", "sampler_version",
+                                             "shape_hash", "n_vertices")}}
+    return net, info
+
+
+def _save_train_state(ckpt: Path, params, opt_state, best, state: dict) -> None:
+    """Checkpoint atomically: orbax writes a temporary directory and renames it."""
+    ckpt.mkdir(parents=True, exist_ok=True)
+    io = _ckpt_io()
+    io.save(ckpt / "train_ckpt", {"params": params, "opt": opt_state, "best": best}, force=True)
+    io.wait_until_finished()
+    tmp = ckpt / ".train_state.json.tmp"
+    tmp.write_text(json.dumps(state))
+    os.replace(tmp, ckpt / "train_state.json")
+
+
+def evaluate(net: ContactNet, ds: Dataset) -> dict[str, Any]:
+    """Accuracy (%) of the classifier on all samples and MAE of the regressor on true contacts,
+    per feature and their mean (the paper's Fig. 14 measure), in the unit frame."""
+    f, lab, _ = features_targets(ds)
+    pred = jax.jit(net.predict)(jnp.asarray(f))
+    acc = float(np.mean((np.asarray(pred["flag"]) > 0.5) == (lab == 1)) * 100.0)
+    c = lab == 1
+    truth = {"volume": ds.outputs["volume"], "area": ds.outputs["area"]}
+    got = {"volume": np.asarray(pred["volume"]), "area": np.asarray(pred["area"])}
+    for j, a in enumerate("xyz"):
+        truth[f"point_{a}"], got[f"point_{a}"] = ds.outputs["point"][:, j], np.asarray(pred["point"])[:, j]
+        if ds.kind == "pp":
+            truth[f"normal_{a}"] = ds.outputs["normal"][:, j]
+            got[f"normal_{a}"] = np.asarray(pred["normal"])[:, j]
+    mae = {k: float(np.mean(np.abs(got[k][c] - truth[k][c]))) for k in MAE_FEATURES[ds.kind]}
+    return {"accuracy": acc, "mae_mean": float(np.mean(list(mae.values()))), "mae": mae,
+            "samples": int(len(f)), "contacts": int(c.sum()), "targets": TARGETS[ds.kind]}
+

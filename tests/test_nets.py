@@ -1,0 +1,95 @@
+"""Contact nets end to end: data -> train -> evaluate -> save -> load -> identical predictions."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxdem.cli import main
+from jaxdem.data import generate_dataset, load_dataset
+from jaxdem.nets import ContactNets, NetConfig, TrainConfig, evaluate, pair_features, train
+from jaxdem.rotations import random_quaternions
+from jaxdem.shapes import sand, sphere
+
+FAST = dict(batch_size=64, cls=NetConfig(32, 3), reg=NetConfig(64, 3), patience=50)
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    root = tmp_path_factory.mktemp("nets")
+    s = sand(400, seed=0)
+    generate_dataset(s, "pp", 5000, 21, root / "pp", workers=2, shard_size=1000, progress=False)
+    generate_dataset(s, "pp", 1500, 22, root / "pp_test", workers=2, shard_size=500, progress=False)
+    generate_dataset(s, "pb", 3000, 21, root / "pb", workers=2, shard_size=1000, progress=False)
+    return root, s
+
+
+def test_rotation_features_have_no_quaternion_seam():
+    q = random_quaternions(np.random.default_rng(0), 50)
+    p = np.ones((50, 3))
+    np.testing.assert_allclose(pair_features(p, q), pair_features(p, -q), atol=1e-6)
+
+
+def test_train_evaluate_save_load(data, tmp_path):
+    root, s = data
+    ds, test = load_dataset(root / "pp"), load_dataset(root / "pp_test")
+    net, info = train(ds, TrainConfig(epochs=6, **FAST), progress=False)
+    hist = [h["val_loss"] for h in info["history"]]
+    assert hist[-1] < 0.8 * hist[0]  # it learns
+    m = evaluate(net, test)
+    base_acc = 100 * max(test.outputs["flag"].mean(), 1 - test.outputs["flag"].mean())
+    assert m["accuracy"] > base_acc + 20  # far better than always guessing the majority class
+    c = test.outputs["flag"]
+    naive = np.mean(np.abs(test.outputs["volume"][c] - test.outputs["volume"][c].mean()))
+    assert m["mae"]["volume"] < 0.5 * naive
+    bundle = ContactNets(s.hash, {"pp": net}, {"metrics": {"pp": m}})
+    bundle.save(tmp_path / "nets")
+    back = ContactNets.load(tmp_path / "nets", shape=s)
+    x = jnp.asarray(test.inputs[:200])
+    a = jax.jit(bundle.predict_pair)(x[:, :3], x[:, 3:])
+    b = jax.jit(back.predict_pair)(x[:, :3], x[:, 3:])
+    for k in a:
+        np.testing.assert_array_equal(np.asarray(a[k]), np.asarray(b[k]))
+    v = jax.vmap(back.predict_pair)(x[:, :3], x[:, 3:])
+    np.testing.assert_allclose(v["volume"], b["volume"], rtol=1e-5, atol=1e-8)
+    np.testing.assert_allclose(np.linalg.norm(b["normal"], axis=1), 1.0, atol=1e-5)
+    with pytest.raises(ValueError, match="trained for shape"):
+        ContactNets.load(tmp_path / "nets", shape=sphere(400))
+    with pytest.raises(ValueError, match="no 'pb' model"):
+        back.predict_plane(jnp.array([0.0, 0.0, 1.0]), jnp.array(0.4))
+
+
+def test_resumed_training_equals_uninterrupted(data, tmp_path):
+    root, _ = data
+    ds = load_dataset(root / "pb")
+    cfg = TrainConfig(epochs=4, **FAST)
+    full, _ = train(ds, cfg, progress=False)
+    part_state = tmp_path / "ck"
+    _, part = train(ds, cfg, ckpt=part_state, progress=False, stop_after=2)  # then "killed"
+    assert part["epochs_run"] == 2
+    resumed, info = train(ds, cfg, ckpt=part_state, progress=False, log=lambda *_: None)
+    assert info["epochs_run"] == 4
+    f = jnp.asarray(np.c_[np.eye(3), [0.4, 0.45, 0.5]].astype(np.float32))
+    a, b = full.predict(f), resumed.predict(f)
+    for k in a:
+        np.testing.assert_allclose(np.asarray(a[k]), np.asarray(b[k]), rtol=1e-6, atol=1e-7)
+
+
+def test_cli_train_and_evaluate(data, tmp_path, capsys):
+    root, _ = data
+    out = tmp_path / "nets"
+    for kind in ("pp", "pb"):
+        assert main(["train", "--data", str(root / kind), "--kind", kind, "--out", str(out),
+                     "--epochs", "2", "--batch-size", "64", "--reg-depth", "3", "--quiet"]) == 0
+    capsys.readouterr()
+    assert main(["evaluate", "--nets", str(out), "--data", str(root / "pp_test"), str(root / "pb"),
+                 "--plots", str(tmp_path / "plots"), "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert set(rep) == {"pp", "pb"}
+    for kind in rep:
+        assert 0 <= rep[kind]["accuracy"] <= 100 and rep[kind]["mae_mean"] > 0
+        assert (tmp_path / "plots" / f"{kind}.png").stat().st_size > 1000
+    assert len(json.loads((out / "epochs_pp.json").read_text())) == 2
+    assert main(["train", "--data", str(root / "pb"), "--kind", "pp", "--out", str(out)]) == 2
