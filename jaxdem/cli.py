@@ -67,7 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--out", required=True, help="dataset directory (resumed if it exists)")
     d.add_argument("--workers", type=_positive("--workers"), default=None,
                    help="worker processes (default: all cores)")
-    d.add_argument("--shard-size", type=_positive("--shard-size"), default=10000)
+    d.add_argument("--shard-size", type=_positive("--shard-size"), default=5000)
     d.add_argument("--plot", default=None, help="write a statistics PNG here")
     d.add_argument("--json", action="store_true", help="print the summary as JSON")
     d.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -102,7 +102,7 @@ _IDENTITY_KEYS = ("format", "kind", "seed", "shard_size", "sampler_version", "sh
 
 
 def generate_dataset(shape: Shape, kind: str, samples: int, seed: int, out: str | Path,
-                     workers: int | None = None, shard_size: int = 10000,
+                     workers: int | None = None, shard_size: int = 5000,
                      progress: bool = True) -> dict[str, Any]:
     """Make (or resume) a dataset; returns a summary (contact fraction, ranges, samples/s)."""
     if kind not in KINDS:
