@@ -1,7 +1,6 @@
 """Datasets: the paper's sampling ranges, reproducibility, atomic shards, resume, CLI errors."""
 
 import json
-import os
 import signal
 import subprocess
 import sys

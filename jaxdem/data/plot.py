@@ -6,16 +6,13 @@ from pathlib import Path
 
 import numpy as np
 
+from ..plotting import pyplot, save_figure
 from .dataset import Dataset
 
 
 def plot_dataset(ds: Dataset, png: str | Path) -> Path:
     """Write a 4-panel PNG: P(contact | distance), log10 V, contact area, normal components."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     flag = ds.outputs["flag"]
     dist = np.linalg.norm(ds.inputs[:, :3], axis=1) if ds.kind == "pp" else ds.inputs[:, 3]
     fig, ax = plt.subplots(1, 4, figsize=(16, 3.6))
@@ -36,9 +33,4 @@ def plot_dataset(ds: Dataset, png: str | Path) -> Path:
         ax[3].hist(ds.outputs[key][flag][:, j], bins=60, histtype="step", label=c)
     ax[3].set(xlabel=f"{key} components")
     ax[3].legend()
-    fig.tight_layout()
-    png = Path(png)
-    png.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(png, dpi=110)
-    plt.close(fig)
-    return png
+    return save_figure(fig, png, dpi=110)

@@ -9,16 +9,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..data import Dataset
+from ..plotting import pyplot, save_figure
 from .model import ContactNet
 from .training import MAE_FEATURES, features_targets
 
 
 def plot_predictions(net: ContactNet, ds: Dataset, png: str | Path, max_points: int = 20000) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     f, lab, _ = features_targets(ds)
     c = np.flatnonzero(lab == 1)[:max_points]
     pred = jax.jit(net.predict)(jnp.asarray(f[c]))
@@ -35,9 +32,4 @@ def plot_predictions(net: ContactNet, ds: Dataset, png: str | Path, max_points: 
         ax.set_title(f"{name}\nMAE {np.mean(np.abs(p - t)):.2e}", fontsize=8)
         ax.set_xlabel("exact", fontsize=7)
     axes[0].set_ylabel("predicted", fontsize=7)
-    fig.tight_layout()
-    png = Path(png)
-    png.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(png, dpi=100)
-    plt.close(fig)
-    return png
+    return save_figure(fig, png, dpi=100)
