@@ -72,9 +72,10 @@ def test_sand_is_star_shaped_with_aspect_near_one():
     s = sand(400, seed=0)
     ext = np.ptp(s.vertices, axis=0)
     assert 1.0 < ext[0] / ext[2] < 1.5
-    d = s.vertices / np.linalg.norm(s.vertices, axis=1, keepdims=True)
     assert np.linalg.norm(s.vertices, axis=1).min() > 0.3  # no spikes into the centre
-    assert d.shape == s.vertices.shape
+    t = s.vertices[s.faces]
+    nrm = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+    assert np.all(np.einsum("ij,ij->i", nrm, t.mean(axis=1)) > 0)  # every face seen from the centroid
 
 
 def test_bolt_is_concave_with_sharp_edges():

@@ -22,7 +22,7 @@ from typing import Any, Iterator
 import numpy as np
 from numpy.typing import NDArray
 
-from ..geometry.exact import FIELDS, _kernel, _pose_matrices, default_workers
+from ..geometry.exact import FIELDS, _kernel, _pose_matrices, default_workers, mp_context
 from ..shapes import Shape
 from .sampling import INPUTS, KINDS, SAMPLER_VERSION, pb_bounds, pp_bounds, sample_pb, sample_pp, shard_rng
 
@@ -149,11 +149,7 @@ def _run_jobs(jobs: list[tuple], workers: int, total: int, done: int, progress: 
         for job in jobs:
             bar.update(_make_shard(job)[1])
     else:
-        import multiprocessing as mp
-        import sys
-
-        ctx = mp.get_context("spawn" if "jax" in sys.modules else "fork")
-        with ctx.Pool(workers) as pool:
+        with mp_context().Pool(workers) as pool:
             for _, n, _ in pool.imap_unordered(_make_shard, jobs):
                 bar.update(n)
     bar.close()

@@ -190,18 +190,19 @@ def default_workers() -> int:
 _POOLS: dict[int, object] = {}
 
 
-def _pool(workers: int):
-    """A persistent worker pool; each worker caches the manifold3d solids it has built.
-
-    Forked while JAX is not loaded (fast, no `if __name__ == "__main__"` guard needed); spawned
-    once JAX runs threads, since forking a multi-threaded process can deadlock.
-    """
+def mp_context():
+    """Fork while JAX is not loaded (fast, no `if __name__ == "__main__"` guard needed); spawn
+    once JAX runs threads, since forking a multi-threaded process can deadlock."""
     import multiprocessing as mp
     import sys
 
+    return mp.get_context("spawn" if "jax" in sys.modules else "fork")
+
+
+def _pool(workers: int):
+    """A persistent worker pool; each worker caches the manifold3d solids it has built."""
     if workers not in _POOLS:
-        method = "spawn" if "jax" in sys.modules else "fork"
-        _POOLS[workers] = mp.get_context(method).Pool(workers)
+        _POOLS[workers] = mp_context().Pool(workers)
     return _POOLS[workers]
 
 
