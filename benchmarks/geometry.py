@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 import platform
-import re
 import statistics
 import tempfile
 import time
@@ -18,20 +17,13 @@ from pathlib import Path
 
 import numpy as np
 
+from common import cpu, write_section
 from jaxdem.data import generate_dataset, pp_bounds, sample_pp
 from jaxdem.data.sampling import shard_rng
 from jaxdem.geometry.exact import _kernel, _pose_matrices
 from jaxdem.shapes import sand
 
 MARK_BEGIN, MARK_END = "<!-- geometry:begin -->", "<!-- geometry:end -->"
-
-
-def _cpu() -> str:
-    try:
-        txt = Path("/proc/cpuinfo").read_text()
-        return re.search(r"model name\s*:\s*(.*)", txt).group(1).strip()
-    except Exception:
-        return platform.processor() or "unknown"
 
 
 def time_pairs(n_vertices: int, n_pairs: int, repeats: int) -> dict:
@@ -64,7 +56,7 @@ def time_dataset(kind: str, samples: int, workers: int) -> dict:
 
 def render(pairs: list[dict], data: list[dict], cmd: str) -> str:
     lines = [MARK_BEGIN, "## Exact contact geometry (Stage 1)", "",
-             f"Command: `{cmd}`  ", f"Machine: {_cpu()}, {platform.machine()}, "
+             f"Command: `{cmd}`  ", f"Machine: {cpu()}, {platform.machine()}, "
              f"Python {platform.python_version()}  ",
              f"Date: {dt.date.today().isoformat()}", "",
              "Sand grain (seed 0), poses drawn by the paper's sampler (r uniform between inner- and "
@@ -90,15 +82,6 @@ def render(pairs: list[dict], data: list[dict], cmd: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_section(path: Path, section: str) -> None:
-    text = path.read_text() if path.exists() else "# Benchmarks\n\n"
-    if MARK_BEGIN in text:
-        text = text[: text.index(MARK_BEGIN)] + section + text[text.index(MARK_END) + len(MARK_END) + 1:]
-    else:
-        text = text.rstrip("\n") + "\n\n" + section
-    path.write_text(text)
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=None, help="markdown file to update (section between markers)")
@@ -116,7 +99,7 @@ def main() -> None:
     section = render(pairs, data, "python benchmarks/geometry.py --out docs/BENCHMARKS.md")
     print(section)
     if a.out:
-        write_section(Path(a.out), section)
+        write_section(Path(a.out), section, MARK_BEGIN, MARK_END)
 
 
 if __name__ == "__main__":

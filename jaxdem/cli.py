@@ -68,11 +68,17 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--workers", type=_positive("--workers"), default=None,
                    help="worker processes (default: all cores)")
     d.add_argument("--shard-size", type=_positive("--shard-size"), default=5000)
+    d.add_argument("--guide", default=None,
+                   help="nets of this shape: keep only poses their classifier is unsure about "
+                        "(boundary-guided training data; never use such a set for testing)")
+    d.add_argument("--band", type=float, default=0.02,
+                   help="with --guide: keep poses with band < p(contact) < 1 - band")
     d.add_argument("--plot", default=None, help="write a statistics PNG here")
     d.add_argument("--json", action="store_true", help="print the summary as JSON")
     d.add_argument("--quiet", action="store_true", help="no progress bar")
     t = sub.add_parser("train", help="train the classifier and regressor of one kind")
-    t.add_argument("--data", required=True, help="dataset directory from `jaxdem dataset`")
+    t.add_argument("--data", required=True, nargs="+",
+                   help="dataset directories from `jaxdem dataset` (one shape and kind; combined)")
     t.add_argument("--kind", choices=["pp", "pb"], required=True)
     t.add_argument("--out", required=True, help="nets directory (created, extended or resumed)")
     t.add_argument("--epochs", type=_positive("--epochs"), default=100)
@@ -86,10 +92,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="default 128 (pp) or 64 (pb), paper Table 1")
     t.add_argument("--reg-depth", type=_positive("--reg-depth"), default=5)
     t.add_argument("--activation", choices=["relu", "tanh", "silu", "gelu", "softplus"], default="silu")
+    t.add_argument("--huber-delta", type=float, default=None,
+                   help="regressor loss: Huber with this delta (normalised units) instead of MSE")
     t.add_argument("--quiet", action="store_true")
 
     e = sub.add_parser("evaluate", help="accuracy and MAE of nets on datasets")
-    e.add_argument("--nets", required=True, help="nets directory from `jaxdem train`")
+    e.add_argument("--nets", required=True,
+                   help="nets directory from `jaxdem train`, or shipped nets: sphere, sand, bolt")
     e.add_argument("--data", required=True, nargs="+", help="dataset directories (pp and/or pb)")
     e.add_argument("--plots", default=None, help="directory for predicted-vs-exact PNGs")
     e.add_argument("--json", action="store_true")
@@ -99,12 +108,12 @@ def build_parser() -> argparse.ArgumentParser:
 def cmd_train(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from .data import load_dataset
+    from .data import concat_datasets, load_dataset
     from .nets import ContactNets, NetConfig, TrainConfig, train
 
-    ds = load_dataset(args.data)
+    ds = concat_datasets([load_dataset(d) for d in args.data])
     if ds.kind != args.kind:
-        raise ValueError(f"{args.data} holds {ds.kind} samples, not {args.kind}: pass --kind {ds.kind}")
+        raise ValueError(f"{ds.path} holds {ds.kind} samples, not {args.kind}: pass --kind {ds.kind}")
     out = Path(args.out)
     bundle = ContactNets.load(out) if (out / "meta.json").exists() else None
     if bundle is not None and bundle.shape_hash != ds.meta["shape_hash"]:
@@ -112,7 +121,7 @@ def cmd_train(args: argparse.Namespace) -> int:
                          f"{ds.meta['shape_hash']}: choose another --out")
     reg_w = args.reg_width or (128 if args.kind == "pp" else 64)
     cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
-                      patience=args.patience, seed=args.seed,
+                      patience=args.patience, seed=args.seed, huber_delta=args.huber_delta,
                       cls=NetConfig(args.cls_width, args.cls_depth, args.activation),
                       reg=NetConfig(reg_w, args.reg_depth, args.activation))
     net, info = train(ds, cfg, ckpt=out / f"train_{args.kind}", progress=not args.quiet)
@@ -122,7 +131,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     history = info.pop("history")
     meta.setdefault("training", {})[args.kind] = info
     meta["shape"] = ds.meta["shape"]
-    ContactNets(ds.meta["shape_hash"], nets, meta).save(out)
+    ContactNets(ds.meta["shape_hash"], nets, meta, ds.shape).save(out)
     (out / f"epochs_{args.kind}.json").write_text(json.dumps(history, indent=1))
     last = history[-1] if history else {}
     print(f"{args.kind} nets -> {out}: {info['epochs_run']} epochs, best held-out loss "
@@ -134,10 +143,10 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from .data import load_dataset
-    from .nets import ContactNets, evaluate
+    from .nets import evaluate, load_nets
     from .nets.plot import plot_predictions
 
-    nets = ContactNets.load(args.nets)
+    nets = load_nets(args.nets)
     report = {}
     for d in args.data:
         ds = load_dataset(d)
@@ -162,9 +171,16 @@ def cmd_dataset(args: argparse.Namespace) -> int:
     from .data.plot import plot_dataset
 
     shape = shape_from_args(args)
+    guide = None
+    if args.guide:
+        from .nets import load_nets
+
+        guide = load_nets(args.guide)
+    if not 0.0 < args.band < 0.5:
+        raise ValueError(f"--band {args.band} must lie in (0, 0.5)")
     summary = generate_dataset(shape, args.kind, args.samples, args.seed, args.out,
                                workers=args.workers, shard_size=args.shard_size,
-                               progress=not args.quiet)
+                               progress=not args.quiet, guide=guide, band=args.band)
     if args.plot:
         summary["plot"] = str(plot_dataset(load_dataset(args.out), args.plot))
     if args.json:

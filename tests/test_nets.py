@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from jaxdem.cli import main
-from jaxdem.data import generate_dataset, load_dataset
+from jaxdem.data import concat_datasets, generate_dataset, load_dataset
 from jaxdem.nets import ContactNets, NetConfig, TrainConfig, evaluate, pair_features, train
 from jaxdem.rotations import random_quaternions
 from jaxdem.shapes import sand, sphere
@@ -93,3 +93,32 @@ def test_cli_train_and_evaluate(data, tmp_path, capsys):
         assert (tmp_path / "plots" / f"{kind}.png").stat().st_size > 1000
     assert len(json.loads((out / "epochs_pp.json").read_text())) == 2
     assert main(["train", "--data", str(root / "pb"), "--kind", "pp", "--out", str(out)]) == 2
+    back = ContactNets.load(out)
+    assert back.shape is not None and back.shape.hash == back.shape_hash  # the mesh travels along
+    assert main(["evaluate", "--nets", "no-such-nets", "--data", str(root / "pb")]) == 2
+    assert "neither a nets directory nor shipped nets" in capsys.readouterr().err
+
+
+def test_boundary_guided_dataset(data, tmp_path):
+    """Guided samples are the poses the guide is unsure about, and their data trains with the rest."""
+    root, s = data
+    net, _ = train(load_dataset(root / "pp"), TrainConfig(epochs=3, **FAST), progress=False)
+    guide = ContactNets(s.hash, {"pp": net})
+    generate_dataset(s, "pp", 600, 5, tmp_path / "g", workers=2, shard_size=300, progress=False,
+                     guide=guide, band=0.1)
+    g = load_dataset(tmp_path / "g")
+    p = np.asarray(net.predict(pair_features(g.inputs[:, :3], g.inputs[:, 3:]).astype(np.float32))["flag"])
+    assert np.all((p > 0.1) & (p < 0.9))
+    assert g.meta["guide"] == {"nets": guide.digest(), "band": 0.1}
+    paper = load_dataset(root / "pp")
+    # unsure poses straddle the contact boundary: contacts there are far smaller than typical ones
+    assert np.median(g.outputs["volume"][g.outputs["flag"]]) < 0.2 * np.median(
+        paper.outputs["volume"][paper.outputs["flag"]])
+    both = concat_datasets([paper, g])
+    assert len(both) == len(paper) + 600 and len(both.meta["parts"]) == 2
+    with pytest.raises(ValueError, match="one shape and kind"):
+        concat_datasets([paper, load_dataset(root / "pb")])
+    other, _ = train(load_dataset(root / "pp"), TrainConfig(epochs=2, **FAST), progress=False)
+    with pytest.raises(ValueError, match="different dataset"):  # resuming with other guide nets
+        generate_dataset(s, "pp", 600, 5, tmp_path / "g", workers=2, shard_size=300,
+                         progress=False, guide=ContactNets(s.hash, {"pp": other}), band=0.1)

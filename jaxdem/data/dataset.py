@@ -6,8 +6,14 @@ Layout of a dataset directory:
     shape.npz          the canonical mesh the samples were made with
     shard_00000.npz    inputs (n, k) and one array per output field, written atomically
 
-Shard k depends only on (seed, kind, k), so a killed run resumes by making the missing shards
-and the result equals an uninterrupted run, whatever the number of workers.
+Shard k depends only on (seed, kind, k) (and, for a boundary-guided dataset, on the guide nets),
+so a killed run resumes by making the missing shards and the result equals an uninterrupted run,
+whatever the number of workers.
+
+Boundary-guided datasets (`guide=` nets): candidates come from the paper's sampler and only those
+the guide's classifier is unsure about (band < p(contact) < 1 - band) are kept and computed
+exactly. They densify training data where the contact flag flips and contacts are tiny, the
+poses the paper's uniform sampler covers thinly; the conditional label distribution is unchanged.
 """
 
 from __future__ import annotations
@@ -68,11 +74,38 @@ def compute_outputs(shape: Shape, kind: str, inputs: NDArray) -> dict[str, NDArr
             for name, c in zip(FIELDS, cols)}
 
 
+def _paper_inputs(kind: str, seed: int, index: int, n: int, bounds) -> NDArray:
+    return (sample_pp if kind == "pp" else sample_pb)(shard_rng(seed, kind, index), n, *bounds)
+
+
+def guided_inputs(guide, kind: str, seed: int, index: int, n: int, bounds, band: float) -> NDArray:
+    """n paper-sampler poses on which the guide's classifier is unsure, drawn deterministically."""
+    import jax
+    import jax.numpy as jnp
+
+    from ..nets.model import pair_features, plane_features
+
+    net = guide._net(kind)
+    prob = jax.jit(lambda f: net.predict(f)["flag"])
+    rng, kept, got = shard_rng(seed, kind, index), [], 0
+    for _ in range(1000):
+        x = (sample_pp if kind == "pp" else sample_pb)(rng, 20 * n, *bounds)
+        f = (pair_features(jnp.asarray(x[:, :3]), jnp.asarray(x[:, 3:7])) if kind == "pp"
+             else plane_features(jnp.asarray(x[:, :3]), jnp.asarray(x[:, 3])))
+        p = np.asarray(prob(f.astype(jnp.float32)))
+        kept.append(x[(p > band) & (p < 1 - band)])
+        got += len(kept[-1])
+        if got >= n:
+            return np.concatenate(kept)[:n]
+    raise ValueError(f"the guide nets are unsure on only {got} of {20000 * n} candidates: widen "
+                     f"the band (now {band}) or use the paper's sampler")
+
+
 def _make_shard(job: tuple) -> tuple[int, int, int]:
-    """Worker: sample, compute and atomically write shard `index`; returns (index, n, contacts)."""
-    shape, kind, seed, index, n, bounds, out = job
-    rng = shard_rng(seed, kind, index)
-    inputs = (sample_pp if kind == "pp" else sample_pb)(rng, n, *bounds)
+    """Worker: compute and atomically write shard `index`; returns (index, n, contacts)."""
+    shape, kind, seed, index, n, bounds, out, inputs = job
+    if inputs is None:
+        inputs = _paper_inputs(kind, seed, index, n, bounds)
     outputs = compute_outputs(shape, kind, inputs)
     _atomic_write(shard_path(Path(out), index),
                   lambda fh: np.savez(fh, inputs=inputs, **outputs))
@@ -87,31 +120,40 @@ def _shard_ok(path: Path, n: int) -> bool:
         return False
 
 
-def _meta(shape: Shape, kind: str, samples: int, seed: int, shard_size: int) -> dict[str, Any]:
+def _meta(shape: Shape, kind: str, samples: int, seed: int, shard_size: int,
+          guide: dict | None) -> dict[str, Any]:
     bounds = pp_bounds(shape) if kind == "pp" else pb_bounds(shape)
     return {
         "format": "jaxdem-contact-dataset/1", "kind": kind, "seed": int(seed),
-        "samples": int(samples), "shard_size": int(shard_size), "sampler_version": SAMPLER_VERSION,
+        "samples": int(samples), "shard_size": int(shard_size),
+        "sampler_version": SAMPLER_VERSION if guide is None else GUIDED_VERSION, "guide": guide,
         "shape_hash": shape.hash, "n_vertices": shape.n_vertices, "shape": shape.describe(),
         "input_names": INPUTS[kind], "output_names": OUTPUT_COLUMNS, "bounds": list(bounds),
         "frame": "object particle canonical frame, unit size (d_eq = 1)",
     }
 
 
-_IDENTITY_KEYS = ("format", "kind", "seed", "shard_size", "sampler_version", "shape_hash")
+_IDENTITY_KEYS = ("format", "kind", "seed", "shard_size", "sampler_version", "shape_hash", "guide")
+GUIDED_VERSION = f"{SAMPLER_VERSION}+boundary-guided/v1"
 
 
 def generate_dataset(shape: Shape, kind: str, samples: int, seed: int, out: str | Path,
                      workers: int | None = None, shard_size: int = 5000,
-                     progress: bool = True) -> dict[str, Any]:
-    """Make (or resume) a dataset; returns a summary (contact fraction, ranges, samples/s)."""
+                     progress: bool = True, guide=None, band: float = 0.02) -> dict[str, Any]:
+    """Make (or resume) a dataset; returns a summary (contact fraction, ranges, samples/s).
+
+    `guide`: ContactNets of this shape; keep only poses its classifier is unsure about.
+    """
     if kind not in KINDS:
         raise ValueError(f"unknown kind {kind!r}: use 'pp' (particle-particle) or 'pb' (boundary)")
     if samples <= 0 or shard_size <= 0:
         raise ValueError(f"samples ({samples}) and shard size ({shard_size}) must be positive")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    meta = _meta(shape, kind, samples, seed, shard_size)
+    if guide is not None:
+        guide.check_shape(shape)
+    guide_id = None if guide is None else {"nets": guide.digest(), "band": float(band)}
+    meta = _meta(shape, kind, samples, seed, shard_size, guide_id)
     old = out / "meta.json"
     if old.exists():
         prev = json.loads(old.read_text())
@@ -130,7 +172,9 @@ def generate_dataset(shape: Shape, kind: str, samples: int, seed: int, out: str 
     for extra in sorted(out.glob("shard_*.npz"))[len(sizes):]:
         extra.unlink()  # the dataset was made larger before
     done = samples - sum(n for _, n in todo)
-    jobs = [(shape, kind, seed, i, n, meta["bounds"], str(out)) for i, n in todo]
+    jobs = [(shape, kind, seed, i, n, meta["bounds"], str(out),
+             None if guide is None else guided_inputs(guide, kind, seed, i, n, meta["bounds"], band))
+            for i, n in todo]
     w = max(1, min(default_workers() if workers is None else int(workers), len(jobs)))
     t0 = time.perf_counter()
     _run_jobs(jobs, w, samples, done, progress)
@@ -198,6 +242,25 @@ def load_dataset(path: str | Path) -> Dataset:
     inputs = np.concatenate([s["inputs"] for s in shards])
     outputs = {f: np.concatenate([s[f] for s in shards]) for f in FIELDS}
     return Dataset(meta, inputs, outputs, path)
+
+
+def concat_datasets(datasets: list[Dataset]) -> Dataset:
+    """One training set from several datasets of the same shape and kind (e.g. paper-sampler plus
+    boundary-guided); meta is the first's, with `parts` describing each."""
+    first = datasets[0]
+    for d in datasets[1:]:
+        if (d.kind, d.meta["shape_hash"]) != (first.kind, first.meta["shape_hash"]):
+            raise ValueError(f"{d.path} holds {d.kind} data for shape {d.meta['shape_hash']}, "
+                             f"{first.path} {first.kind} for {first.meta['shape_hash']}: "
+                             "combine only datasets of one shape and kind")
+    if len(datasets) == 1:
+        return first
+    parts = [{k: d.meta.get(k) for k in ("seed", "samples", "sampler_version", "guide")}
+             for d in datasets]
+    meta = {**first.meta, "samples": sum(len(d) for d in datasets), "parts": parts,
+            "sampler_version": "+".join(sorted({d.meta["sampler_version"] for d in datasets}))}
+    return Dataset(meta, np.concatenate([d.inputs for d in datasets]),
+                   {f: np.concatenate([d.outputs[f] for d in datasets]) for f in FIELDS}, first.path)
 
 
 def summarize(ds: Dataset) -> dict[str, Any]:

@@ -2,7 +2,10 @@
 
 Layout of a checkpoint directory:
     meta.json   shape hash, per-kind architecture, training description and metrics
+    shape.npz   the canonical mesh the nets were trained for (the engine needs its mass properties)
     pp/, pb/    orbax checkpoints of each ContactNet's state (weights and normalisation)
+
+Shipped nets live in `jaxdem/nets/pretrained/<name>/`; `pretrained(name)` loads them.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ class ContactNets:
     shape_hash: str
     nets: dict[str, ContactNet]
     meta: dict[str, Any] = field(default_factory=dict)
+    shape: Shape | None = None
 
     def predict_pair(self, rel_pos: jax.Array, rel_quat: jax.Array) -> dict[str, jax.Array]:
         """B's pose in A's unit frame -> flag probability, volume, area, point, normal."""
@@ -44,6 +48,18 @@ class ContactNets:
                              f"train one with `jaxdem train --kind {kind}`")
         return self.nets[kind]
 
+    def digest(self) -> str:
+        """Content hash of the weights and normalisation (16 hex), to name the nets in metadata."""
+        import hashlib
+
+        import numpy as np
+
+        h = hashlib.sha256(self.shape_hash.encode())
+        for kind in sorted(self.nets):
+            for leaf in jax.tree.leaves(nnx.state(self.nets[kind])):
+                h.update(np.ascontiguousarray(np.asarray(leaf)).tobytes())
+        return h.hexdigest()[:16]
+
     def check_shape(self, shape: Shape) -> None:
         if shape.hash != self.shape_hash:
             raise ValueError(f"nets were trained for shape {self.shape_hash}, not {shape.hash} "
@@ -58,6 +74,9 @@ class ContactNets:
         for kind, net in self.nets.items():
             io.save(path / kind, nnx.state(net), force=True)
         io.wait_until_finished()
+        if self.shape is not None:
+            self.check_shape(self.shape)
+            self.shape.save(path / "shape.npz")
         meta = {**self.meta, "format": FORMAT, "shape_hash": self.shape_hash,
                 "kinds": {k: {"cls": _cfg(n.classifier), "reg": _cfg(n.regressor)}
                           for k, n in self.nets.items()}}
@@ -82,10 +101,38 @@ class ContactNets:
             abstract = nnx.eval_shape(lambda: ContactNet(kind, c, r, nnx.Rngs(0)))
             gdef, state = nnx.split(abstract)
             nets[kind] = nnx.merge(gdef, io.restore(path / kind, state))
-        out = cls(meta["shape_hash"], nets, meta)
+        stored = Shape.load(path / "shape.npz") if (path / "shape.npz").is_file() else None
+        out = cls(meta["shape_hash"], nets, meta, stored)
         if shape is not None:
             out.check_shape(shape)
         return out
+
+
+PRETRAINED_DIR = Path(__file__).parent / "pretrained"
+
+
+def available_pretrained() -> list[str]:
+    """Names of the nets shipped inside the package."""
+    return sorted(p.name for p in PRETRAINED_DIR.glob("*") if (p / "meta.json").is_file())
+
+
+def pretrained(name: str) -> ContactNets:
+    """Shipped nets by shape name ('sphere', 'sand', 'bolt'); see docs/BENCHMARKS.md for how
+    each was made and how accurate it is."""
+    if name not in available_pretrained():
+        raise ValueError(f"no shipped nets named {name!r}: choose one of {available_pretrained()} "
+                         f"or load your own with ContactNets.load(path)")
+    return ContactNets.load(PRETRAINED_DIR / name)
+
+
+def load_nets(spec: str | Path) -> ContactNets:
+    """A nets directory, or the name of shipped nets."""
+    if Path(spec).is_dir():
+        return ContactNets.load(spec)
+    if str(spec) in available_pretrained():
+        return pretrained(str(spec))
+    raise ValueError(f"{spec} is neither a nets directory nor shipped nets "
+                     f"({', '.join(available_pretrained()) or 'none installed'})")
 
 
 def _cfg(mlp) -> dict:

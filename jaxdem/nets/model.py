@@ -69,8 +69,9 @@ class MLP(nnx.Module):
         self.hidden = nnx.List([nnx.Linear(a, b, rngs=rngs) for a, b in zip(dims[:-1], dims[1:])])
         self.out = nnx.Linear(dims[-1], n_out, rngs=rngs)
         self.activation = cfg.activation
-        self.x_mean, self.x_std = nnx.Variable(jnp.zeros(n_in)), nnx.Variable(jnp.ones(n_in))
-        self.y_mean, self.y_std = nnx.Variable(jnp.zeros(n_out)), nnx.Variable(jnp.ones(n_out))
+        f32 = jnp.float32  # explicit: under jax_enable_x64 the defaults would be float64
+        self.x_mean, self.x_std = nnx.Variable(jnp.zeros(n_in, f32)), nnx.Variable(jnp.ones(n_in, f32))
+        self.y_mean, self.y_std = nnx.Variable(jnp.zeros(n_out, f32)), nnx.Variable(jnp.ones(n_out, f32))
 
     def raw(self, x: jax.Array) -> jax.Array:
         """Output in normalised units (what the loss sees)."""

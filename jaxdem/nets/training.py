@@ -1,9 +1,10 @@
 """Training (optax Adam, cosine schedule, early stopping, resumable orbax checkpoints) and
 evaluation of contact nets on a dataset made by `jaxdem dataset`.
 
-Classifier loss: negative log-likelihood on all samples. Regressor loss: mean squared error in
-normalised target units on the contacts only (a non-contact has no geometry to learn). One
-`lax.scan` over an epoch's batches keeps Python out of the inner loop.
+Classifier loss: negative log-likelihood on all samples. Regressor loss: mean squared error (or
+Huber) in normalised target units on contacts only (a non-contact has no geometry to learn);
+each step takes a batch of all samples for the classifier and a proportional batch of contacts
+for the regressor. One `lax.scan` over an epoch's batches keeps Python out of the inner loop.
 """
 
 from __future__ import annotations
@@ -42,6 +43,8 @@ class TrainConfig:
     seed: int = 0
     cls: NetConfig | None = None
     reg: NetConfig | None = None
+    fit_classifier: bool = True  # False: train the regressor alone (e.g. an architecture sweep)
+    huber_delta: float | None = None  # regressor loss: None = MSE, else Huber with this delta
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -76,14 +79,16 @@ def _set_normalisation(net: ContactNet, f: np.ndarray, lab: np.ndarray, y: np.nd
     net.regressor.y_std[...] = jnp.asarray(yc.std(0) + 1e-6)
 
 
-def _loss(params, gdef, rest, x, lab, y):
+def _loss(params, gdef, rest, x, lab, xc, yc, fit_classifier=True, huber_delta=None):
+    """Classifier NLL on a batch of all samples (x, lab) plus regressor loss on a batch of
+    contacts (xc, yc): the regressor never spends compute on poses without geometry."""
     net = nnx.merge(gdef, params, rest)
-    nll = -jnp.take_along_axis(net.log_probs(x), lab[:, None], axis=1).mean()
+    nll = (-jnp.take_along_axis(net.log_probs(x), lab[:, None], axis=1).mean() if fit_classifier
+           else jnp.zeros((), x.dtype))
     reg = net.regressor
-    z = (y - reg.y_mean[...]) / reg.y_std[...]
-    m = lab.astype(x.dtype)
-    mse = (jnp.square(reg.raw(x) - z).mean(axis=1) * m).sum() / jnp.maximum(m.sum(), 1.0)
-    return nll + mse, (nll, mse)
+    err = reg.raw(xc) - (yc - reg.y_mean[...]) / reg.y_std[...]
+    per = jnp.square(err) if huber_delta is None else optax.huber_loss(err, delta=huber_delta)
+    return nll + per.mean(), (nll, per.mean())
 
 
 def _ckpt_io():
@@ -104,8 +109,9 @@ def train(ds: Dataset, cfg: TrainConfig = TrainConfig(), ckpt: str | Path | None
     cls_cfg, reg_cfg = cfg.cls or default_configs(kind)[0], cfg.reg or default_configs(kind)[1]
     f, lab, y = features_targets(ds)
     tr, va = split_indices(len(f), cfg.holdout, cfg.seed)
-    if lab[tr].sum() == 0:
-        raise ValueError("the training split holds no contacts: generate more samples")
+    trc, vac = tr[lab[tr] == 1], va[lab[va] == 1]
+    if len(trc) == 0 or len(vac) == 0:
+        raise ValueError("the training or held-out split holds no contacts: generate more samples")
     net = ContactNet(kind, cls_cfg, reg_cfg, nnx.Rngs(cfg.seed))
     _set_normalisation(net, f[tr], lab[tr], y[tr])
     gdef, params, rest = nnx.split(net, nnx.Param, ...)
@@ -125,31 +131,35 @@ def train(ds: Dataset, cfg: TrainConfig = TrainConfig(), ckpt: str | Path | None
         params, opt_state, best_params = got["params"], got["opt"], got["best"]
         log(f"resumed from {ckpt} at epoch {state['epoch']}")
 
-    fx, lx, yx = jnp.asarray(f[va]), jnp.asarray(lab[va]), jnp.asarray(y[va])
+    reg_batch = max(1, len(trc) // n_batches)
+    val = tuple(jnp.asarray(a) for a in (f[va], lab[va], f[vac], y[vac]))
 
     @jax.jit
-    def run_epoch(params, opt_state, xb, lb, yb):
+    def run_epoch(params, opt_state, xb, lb, xcb, ycb):
         def body(carry, batch):
             p, s = carry
-            (l, _), g = jax.value_and_grad(_loss, has_aux=True)(p, gdef, rest, *batch)
+            (l, _), g = jax.value_and_grad(_loss, has_aux=True)(p, gdef, rest, *batch,
+                                                                 cfg.fit_classifier, cfg.huber_delta)
             u, s = tx.update(g, s, p)
             return (optax.apply_updates(p, u), s), l
-        (params, opt_state), losses = jax.lax.scan(body, (params, opt_state), (xb, lb, yb))
+        (params, opt_state), losses = jax.lax.scan(body, (params, opt_state), (xb, lb, xcb, ycb))
         return params, opt_state, losses.mean()
 
-    val_loss = jax.jit(lambda p: _loss(p, gdef, rest, fx, lx, yx))
+    val_loss = jax.jit(lambda p: _loss(p, gdef, rest, *val, cfg.fit_classifier,
+                                               cfg.huber_delta))
     from tqdm import tqdm
 
     bar = tqdm(total=cfg.epochs, initial=state["epoch"], unit="epoch", disable=not progress)
     last = cfg.epochs if stop_after is None else min(cfg.epochs, stop_after)
     while state["epoch"] < last and state["bad"] < cfg.patience:
         t0 = time.perf_counter()
-        perm = np.random.default_rng([cfg.seed, state["epoch"]]).permutation(tr)
-        idx = perm[: n_batches * cfg.batch_size].reshape(n_batches, cfg.batch_size)
-        params, opt_state, tl = run_epoch(params, opt_state, f[idx], lab[idx], y[idx])
+        rng = np.random.default_rng([cfg.seed, state["epoch"]])
+        idx = rng.permutation(tr)[: n_batches * cfg.batch_size].reshape(n_batches, -1)
+        cdx = rng.permutation(trc)[: n_batches * reg_batch].reshape(n_batches, -1)
+        params, opt_state, tl = run_epoch(params, opt_state, f[idx], lab[idx], f[cdx], y[cdx])
         vl, (vn, vm) = val_loss(params)
         rec = {"epoch": state["epoch"] + 1, "train_loss": float(tl), "val_loss": float(vl),
-               "val_nll": float(vn), "val_mse": float(vm), "seconds": time.perf_counter() - t0}
+               "val_nll": float(vn), "val_reg": float(vm), "seconds": time.perf_counter() - t0}
         state["history"].append(rec)
         state["epoch"] += 1
         if rec["val_loss"] < state["best"]:
@@ -167,7 +177,7 @@ def train(ds: Dataset, cfg: TrainConfig = TrainConfig(), ckpt: str | Path | None
             "stopped_early": state["bad"] >= cfg.patience, "history": state["history"],
             "train_samples": int(len(tr)), "holdout_samples": int(len(va)),
             "data": {k: ds.meta[k] for k in ("kind", "seed", "samples", "sampler_version",
-                                             "shape_hash", "n_vertices")}}
+                                             "shape_hash", "n_vertices", "parts") if k in ds.meta}}
     return net, info
 
 

@@ -1,0 +1,31 @@
+"""Helpers shared by the benchmark scripts: machine description and marked-section writing."""
+
+from __future__ import annotations
+
+import platform
+import re
+from pathlib import Path
+
+
+def cpu() -> str:
+    try:
+        txt = Path("/proc/cpuinfo").read_text()
+        return re.search(r"model name\s*:\s*(.*)", txt).group(1).strip()
+    except Exception:
+        return platform.processor() or "unknown"
+
+
+def machine() -> str:
+    import os
+
+    return f"{cpu()}, {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+
+
+def write_section(path: Path, section: str, begin: str, end: str) -> None:
+    """Replace the text between `begin` and `end` markers (appending it if absent)."""
+    text = path.read_text() if path.exists() else "# Benchmarks\n\n"
+    if begin in text:
+        text = text[: text.index(begin)] + section + text[text.index(end) + len(end) + 1:]
+    else:
+        text = text.rstrip("\n") + "\n\n" + section
+    path.write_text(text)

@@ -1,0 +1,129 @@
+#!/usr/bin/env python
+"""Make the shipped nets of one shape with the project's own commands, step by step, resumable.
+
+    nohup python training/pretrained.py sand > out/pretrained/sand.log 2>&1 &
+
+Steps (each a `jaxdem` command; finished steps are skipped on a rerun, and the commands resume):
+  1. paper-sampler training data: pp 1,000,000 (seed 1), pb 500,000 (seed 1)
+  2. fresh-seed test data: pp 100,000, pb 50,000 (seed 1001, never used in training)
+  3. guide nets: a first pp model trained on the paper data
+  4. boundary-guided pp data: 300,000 poses the guide is unsure about (seed 2)
+  5. final nets: pp on paper + guided data, pb on paper data
+  6. evaluation on the test data; the nets, their metrics and this recipe are copied into
+     jaxdem/nets/pretrained/<shape>/
+Datasets go to data/ (never committed), work files to out/pretrained/<shape>/.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SHAPES = {
+    "sphere": ["--shape", "sphere", "--n-vertices", "400"],
+    "sand": ["--shape", "sand", "--n-vertices", "400", "--shape-seed", "0"],
+    "bolt": ["--shape", "bolt", "--n-vertices", "1000"],
+}
+SIZES = {"pp": 1_000_000, "pb": 500_000, "pp_test": 100_000, "pb_test": 50_000, "guided": 300_000}
+TRAIN = {"pp": ["--epochs", "60", "--batch-size", "512", "--lr", "2e-3", "--patience", "12",
+                "--cls-width", "128", "--reg-width", "256", "--huber-delta", "0.1"],
+         "pb": ["--epochs", "60", "--batch-size", "512", "--lr", "2e-3", "--patience", "12",
+                "--cls-width", "64", "--reg-width", "128", "--huber-delta", "0.1"]}
+GUIDE = ["--epochs", "15", "--batch-size", "512", "--lr", "2e-3", "--cls-width", "128",
+         "--reg-width", "64"]
+
+
+def data_dir(name: str, part: str) -> Path:
+    nv = SHAPES[name][3]
+    return ROOT / "data" / f"{name}{nv}_{part}"
+
+
+class Recipe:
+    """Runs steps once each, recording command lines and wall times in steps.json."""
+
+    def __init__(self, name: str):
+        self.name, self.work = name, ROOT / "out" / "pretrained" / name
+        self.work.mkdir(parents=True, exist_ok=True)
+        self.log_path = self.work / "steps.json"
+        self.steps = json.loads(self.log_path.read_text()) if self.log_path.exists() else {}
+
+    def run(self, step: str, args: list[str], capture: bool = False) -> str:
+        if step in self.steps and not capture:
+            print(f"[{self.name}] {step}: done before ({self.steps[step]['seconds']:.0f} s)", flush=True)
+            return ""
+        cmd = ["jaxdem", *args]
+        print(f"[{self.name}] {step}: {' '.join(cmd)}", flush=True)
+        t = time.perf_counter()
+        exe = [str(Path(sys.executable).with_name("jaxdem")), *args]
+        res = subprocess.run(exe, check=True, text=True, stdout=subprocess.PIPE if capture else None)
+        self.steps[step] = {"command": " ".join(cmd), "seconds": round(time.perf_counter() - t, 1)}
+        tmp = self.log_path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(self.steps, indent=1))
+        tmp.replace(self.log_path)
+        return res.stdout or ""
+
+
+def rel(p: Path) -> str:
+    return str(p.relative_to(ROOT))
+
+
+def make(name: str) -> dict:
+    r, shape = Recipe(name), SHAPES[name]
+    for part, kind, seed in (("pp_s1", "pp", 1), ("pb_s1", "pb", 1),
+                             ("pp_t1001", "pp", 1001), ("pb_t1001", "pb", 1001)):
+        n = SIZES[kind if part.endswith("s1") else f"{kind}_test"]
+        r.run(f"data_{part}", ["dataset", *shape, "--kind", kind, "--samples", str(n), "--seed",
+                               str(seed), "--out", rel(data_dir(name, part)), "--workers", "2", "--quiet"])
+    guide = r.work / "guide"
+    r.run("guide", ["train", "--data", rel(data_dir(name, "pp_s1")), "--kind", "pp", "--out",
+                    rel(guide), *GUIDE, "--quiet"])
+    r.run("data_pp_guided", ["dataset", *shape, "--kind", "pp", "--samples", str(SIZES["guided"]),
+                             "--seed", "2", "--guide", rel(guide), "--out",
+                             rel(data_dir(name, "pp_guided_s2")), "--workers", "2", "--quiet"])
+    nets = r.work / "nets"
+    r.run("train_pp", ["train", "--data", rel(data_dir(name, "pp_s1")),
+                       rel(data_dir(name, "pp_guided_s2")), "--kind", "pp", "--out", rel(nets),
+                       *TRAIN["pp"], "--quiet"])
+    r.run("train_pb", ["train", "--data", rel(data_dir(name, "pb_s1")), "--kind", "pb", "--out",
+                       rel(nets), *TRAIN["pb"], "--quiet"])
+    report = json.loads(r.run("evaluate", ["evaluate", "--nets", rel(nets), "--data",
+                                           rel(data_dir(name, "pp_t1001")), rel(data_dir(name, "pb_t1001")),
+                                           "--plots", rel(r.work / "plots"), "--json"], capture=True))
+    return ship(name, nets, report, r.steps)
+
+
+def ship(name: str, nets: Path, report: dict, steps: dict) -> dict:
+    """Copy the nets (weights, normalisation, shape, epoch logs) into the package with their recipe."""
+    dest = ROOT / "jaxdem" / "nets" / "pretrained" / name
+    tmp = dest.with_name(f".{name}.tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    shutil.copytree(nets, tmp, ignore=shutil.ignore_patterns("train_*"))
+    meta = json.loads((tmp / "meta.json").read_text())
+    for kind in report:
+        report[kind].pop("plot", None)
+    meta["test_metrics"] = report
+    meta["recipe"] = {"script": f"python training/pretrained.py {name}", "steps": steps}
+    (tmp / "meta.json").write_text(json.dumps(meta, indent=1, sort_keys=True))
+    shutil.rmtree(dest, ignore_errors=True)
+    tmp.rename(dest)
+    size = sum(f.stat().st_size for f in dest.rglob("*") if f.is_file())
+    print(f"[{name}] shipped {rel(dest)} ({size / 1e6:.2f} MB): "
+          + "; ".join(f"{k} accuracy {v['accuracy']:.2f} %, MAE {v['mae_mean']:.2e}" for k, v in report.items()))
+    return report
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("shapes", nargs="+", choices=sorted(SHAPES))
+    for name in ap.parse_args().shapes:
+        make(name)
+
+
+if __name__ == "__main__":
+    main()
