@@ -30,7 +30,8 @@ from flax import nnx  # noqa: E402
 
 from common import machine, write_section  # noqa: E402
 from jaxdem.data import Dataset, load_dataset  # noqa: E402
-from jaxdem.nets import NetConfig, TrainConfig, evaluate, features_targets, train  # noqa: E402
+from jaxdem.nets import ContactNet, NetConfig, TrainConfig, evaluate, train  # noqa: E402
+from jaxdem.nets.training import features  # noqa: E402
 from jaxdem.plotting import pyplot, save_figure  # noqa: E402
 
 MARK_BEGIN, MARK_END = "<!-- nets-tradeoff:begin -->", "<!-- nets-tradeoff:end -->"
@@ -62,6 +63,21 @@ def time_inference(net, feats: np.ndarray, dtype, repeats: int) -> float:
         f(x).block_until_ready()
         ts.append(time.perf_counter() - t)
     return statistics.median(ts)
+
+
+def retime(rows: list[dict], feats: np.ndarray, rounds: int, shape) -> None:
+    """Re-measure inference of every row, interleaved over `rounds` so all see the same load.
+    Inference cost depends on the architecture only, so freshly initialised nets are timed."""
+    times = {(r["width"], r["depth"], dt): [] for r in rows for dt in ("f32", "f64")}
+    for _ in range(rounds):
+        for r in rows:
+            net = ContactNet("pp", NetConfig(8, 1), NetConfig(r["width"], r["depth"]), nnx.Rngs(0),
+                             shape.vertices, shape.faces)
+            for dt, dtype in (("f32", jnp.float32), ("f64", jnp.float64)):
+                times[(r["width"], r["depth"], dt)].append(time_inference(net, feats, dtype, 3))
+    for r in rows:
+        for dt in ("f32", "f64"):
+            r[f"infer_{dt}_ms"] = 1e3 * statistics.median(times[(r["width"], r["depth"], dt)])
 
 
 def run_one(width: int, depth: int, tr: Dataset, te: Dataset, feats: np.ndarray, epochs: int,
@@ -123,8 +139,9 @@ def render(rows: list[dict], rec: dict, meta: dict, png: str) -> str:
              f"`{meta['train']}` for {meta['epochs']} epochs (batch 512, Adam 2e-3 cosine to 2e-5, "
              f"float32), measured on the {meta['test_contacts']} contacts of the fresh-seed set "
              f"`{meta['test']}`. Inference: jit-compiled regressor over 10,000 contacts, median of "
-             f"{meta['repeats']} runs after compilation, on this CPU. The shipped nets use more data "
-             f"and epochs, so their MAE is lower than this table's at the same size.", "",
+             f"{meta['repeats']} runs after compilation, on this CPU{meta['timing']}. The shipped nets "
+             f"use more data and epochs, so their MAE is lower than this table's at the same size.",
+             "",
              "| width | depth | parameters | train s | MAE f32 | MAE f64 | infer f32 ms/10k | infer f64 ms/10k |",
              "|---:|---:|---:|---:|---:|---:|---:|---:|"]
     front = {(r["width"], r["depth"]) for r in pareto(rows)}
@@ -156,10 +173,14 @@ def main() -> None:
     ap.add_argument("--widths", type=int, nargs="+", default=list(WIDTHS))
     ap.add_argument("--depths", type=int, nargs="+", default=list(DEPTHS))
     ap.add_argument("--json", default="out/nets_tradeoff.json", help="raw results (resumed)")
+    ap.add_argument("--retime", type=int, default=0, metavar="ROUNDS",
+                    help="re-measure all inference times, interleaved over ROUNDS, before writing")
     ap.add_argument("--out", default=None, help="markdown file to update")
     a = ap.parse_args()
     tr, te = contacts(load_dataset(a.train), a.train_samples), contacts(load_dataset(a.test))
-    feats = features_targets(te)[0]
+    shape = te.shape
+    probe = ContactNet("pp", NetConfig(8, 1), NetConfig(8, 1), nnx.Rngs(0), shape.vertices, shape.faces)
+    feats = features(probe, te.inputs)
     feats = np.resize(feats, (10_000, feats.shape[1]))
     raw = Path(a.json)
     raw.parent.mkdir(parents=True, exist_ok=True)
@@ -175,6 +196,9 @@ def main() -> None:
             tmp.write_text(json.dumps(rows, indent=1))
             tmp.replace(raw)  # resumable: a killed sweep keeps its finished rows
     rows.sort(key=lambda r: (r["depth"], r["width"]))
+    if a.retime:
+        retime(rows, feats, a.retime, te.shape)
+        raw.write_text(json.dumps(rows, indent=1))
     rec = recommend(rows)
     png = "nets_tradeoff.png"
     if a.out:
@@ -183,7 +207,11 @@ def main() -> None:
                        "--test data/sand400_pp_t1001 --out docs/BENCHMARKS.md",
                 "date": dt.date.today().isoformat(), "train": a.train, "test": a.test,
                 "train_samples": a.train_samples, "train_contacts": len(tr), "test_contacts": len(te),
-                "epochs": a.epochs, "repeats": a.repeats}
+                "epochs": a.epochs, "repeats": a.repeats if not a.retime else 3 * a.retime,
+                "timing": "" if not a.retime else
+                (f", all architectures interleaved over {a.retime} rounds in one quiet pass (`--retime "
+                 f"{a.retime}`); training times were taken while other jobs shared the 2 cores, so "
+                 f"compare them as ratios only")}
         write_section(Path(a.out), render(rows, rec, meta, png), MARK_BEGIN, MARK_END)
     print(json.dumps({k: {"width": r["width"], "depth": r["depth"]} for k, r in rec.items()}))
 

@@ -131,7 +131,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     history = info.pop("history")
     meta.setdefault("training", {})[args.kind] = info
     meta["shape"] = ds.meta["shape"]
-    ContactNets(ds.meta["shape_hash"], nets, meta, ds.shape).save(out)
+    ContactNets(ds.shape, nets, meta).save(out)
     (out / f"epochs_{args.kind}.json").write_text(json.dumps(history, indent=1))
     last = history[-1] if history else {}
     print(f"{args.kind} nets -> {out}: {info['epochs_run']} epochs, best held-out loss "

@@ -9,8 +9,9 @@ import pytest
 
 from jaxdem.cli import main
 from jaxdem.data import concat_datasets, generate_dataset, load_dataset
-from jaxdem.nets import ContactNets, NetConfig, TrainConfig, evaluate, pair_features, train
-from jaxdem.rotations import random_quaternions
+from jaxdem.nets import ContactNets, NetConfig, TrainConfig, evaluate, train
+from jaxdem.nets.model import MeshGeometry, pair_features, plane_features, radial
+from jaxdem.rotations import random_directions, random_quaternions
 from jaxdem.shapes import sand, sphere
 
 FAST = dict(batch_size=64, cls=NetConfig(32, 3), reg=NetConfig(64, 3), patience=50)
@@ -27,9 +28,30 @@ def data(tmp_path_factory):
 
 
 def test_rotation_features_have_no_quaternion_seam():
+    g = MeshGeometry.of(sand(400).vertices, sand(400).faces)
     q = random_quaternions(np.random.default_rng(0), 50)
     p = np.ones((50, 3))
-    np.testing.assert_allclose(pair_features(p, q), pair_features(p, -q), atol=1e-6)
+    np.testing.assert_allclose(pair_features(p, q, g), pair_features(p, -q, g), atol=1e-6)
+
+
+def test_gap_features_bracket_the_contact_flag(data):
+    """Radial gap > 0 implies contact and support gap < 0 implies none, exactly (pp and pb)."""
+    root, s = data
+    g = MeshGeometry.of(s.vertices, s.faces)
+    for kind in ("pp", "pb"):
+        ds = load_dataset(root / kind)
+        x = ds.inputs
+        f = np.asarray(pair_features(x[:, :3], x[:, 3:], g) if kind == "pp"
+                       else plane_features(x[:, :3], x[:, 3], g))
+        radial_gap, support_gap = (f[:, 14], f[:, 15]) if kind == "pp" else (f[:, 5], f[:, 4])
+        flag = ds.outputs["flag"]
+        assert flag[radial_gap > 1e-5].all() and not flag[support_gap < -1e-5].any()
+        assert 0.3 < np.mean(radial_gap > 0) < np.mean(flag)  # informative, but not the whole story
+    # the ray cast finds the sphere's surface: rho = r_inner..r_bound in every direction
+    sp = sphere(400)
+    rho = np.asarray(radial(MeshGeometry.of(sp.vertices, sp.faces),
+                            jnp.asarray(random_directions(np.random.default_rng(1), 500))))
+    assert sp.r_inner - 1e-6 <= rho.min() and rho.max() <= sp.r_bound + 1e-6
 
 
 def test_train_evaluate_save_load(data, tmp_path):
@@ -44,7 +66,7 @@ def test_train_evaluate_save_load(data, tmp_path):
     c = test.outputs["flag"]
     naive = np.mean(np.abs(test.outputs["volume"][c] - test.outputs["volume"][c].mean()))
     assert m["mae"]["volume"] < 0.5 * naive
-    bundle = ContactNets(s.hash, {"pp": net}, {"metrics": {"pp": m}})
+    bundle = ContactNets(s, {"pp": net}, {"metrics": {"pp": m}})
     bundle.save(tmp_path / "nets")
     back = ContactNets.load(tmp_path / "nets", shape=s)
     x = jnp.asarray(test.inputs[:200])
@@ -71,8 +93,8 @@ def test_resumed_training_equals_uninterrupted(data, tmp_path):
     assert part["epochs_run"] == 2
     resumed, info = train(ds, cfg, ckpt=part_state, progress=False, log=lambda *_: None)
     assert info["epochs_run"] == 4
-    f = jnp.asarray(np.c_[np.eye(3), [0.4, 0.45, 0.5]].astype(np.float32))
-    a, b = full.predict(f), resumed.predict(f)
+    x = jnp.asarray(np.c_[np.eye(3), [0.4, 0.45, 0.5]].astype(np.float32))
+    a, b = full.predict(full.features(x)), resumed.predict(resumed.features(x))
     for k in a:
         np.testing.assert_allclose(np.asarray(a[k]), np.asarray(b[k]), rtol=1e-6, atol=1e-7)
 
@@ -103,11 +125,11 @@ def test_boundary_guided_dataset(data, tmp_path):
     """Guided samples are the poses the guide is unsure about, and their data trains with the rest."""
     root, s = data
     net, _ = train(load_dataset(root / "pp"), TrainConfig(epochs=3, **FAST), progress=False)
-    guide = ContactNets(s.hash, {"pp": net})
+    guide = ContactNets(s, {"pp": net})
     generate_dataset(s, "pp", 600, 5, tmp_path / "g", workers=2, shard_size=300, progress=False,
                      guide=guide, band=0.1)
     g = load_dataset(tmp_path / "g")
-    p = np.asarray(net.predict(pair_features(g.inputs[:, :3], g.inputs[:, 3:]).astype(np.float32))["flag"])
+    p = np.asarray(net.predict(net.features(jnp.asarray(g.inputs, jnp.float32)))["flag"])
     assert np.all((p > 0.1) & (p < 0.9))
     assert g.meta["guide"] == {"nets": guide.digest(), "band": 0.1}
     paper = load_dataset(root / "pp")
@@ -121,4 +143,4 @@ def test_boundary_guided_dataset(data, tmp_path):
     other, _ = train(load_dataset(root / "pp"), TrainConfig(epochs=2, **FAST), progress=False)
     with pytest.raises(ValueError, match="different dataset"):  # resuming with other guide nets
         generate_dataset(s, "pp", 600, 5, tmp_path / "g", workers=2, shard_size=300,
-                         progress=False, guide=ContactNets(s.hash, {"pp": other}), band=0.1)
+                         progress=False, guide=ContactNets(s, {"pp": other}), band=0.1)

@@ -31,11 +31,11 @@ SHAPES = {
     "bolt": ["--shape", "bolt", "--n-vertices", "1000"],
 }
 SIZES = {"pp": 1_000_000, "pb": 500_000, "pp_test": 100_000, "pb_test": 50_000, "guided": 300_000}
-TRAIN = {"pp": ["--epochs", "60", "--batch-size", "512", "--lr", "2e-3", "--patience", "12",
-                "--cls-width", "128", "--reg-width", "256", "--huber-delta", "0.1"],
-         "pb": ["--epochs", "60", "--batch-size", "512", "--lr", "2e-3", "--patience", "12",
+TRAIN = {"pp": ["--epochs", "40", "--batch-size", "512", "--lr", "2e-3", "--patience", "10",
+                "--cls-width", "128", "--reg-width", "128", "--huber-delta", "0.1"],
+         "pb": ["--epochs", "40", "--batch-size", "512", "--lr", "2e-3", "--patience", "10",
                 "--cls-width", "64", "--reg-width", "128", "--huber-delta", "0.1"]}
-GUIDE = ["--epochs", "15", "--batch-size", "512", "--lr", "2e-3", "--cls-width", "128",
+GUIDE = ["--epochs", "12", "--batch-size", "512", "--lr", "2e-3", "--cls-width", "128",
          "--reg-width", "64"]
 
 

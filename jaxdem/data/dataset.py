@@ -83,16 +83,12 @@ def guided_inputs(guide, kind: str, seed: int, index: int, n: int, bounds, band:
     import jax
     import jax.numpy as jnp
 
-    from ..nets.model import pair_features, plane_features
-
     net = guide._net(kind)
-    prob = jax.jit(lambda f: net.predict(f)["flag"])
+    prob = jax.jit(lambda x: net.predict(net.features(x))["flag"])
     rng, kept, got = shard_rng(seed, kind, index), [], 0
     for _ in range(1000):
         x = (sample_pp if kind == "pp" else sample_pb)(rng, 20 * n, *bounds)
-        f = (pair_features(jnp.asarray(x[:, :3]), jnp.asarray(x[:, 3:7])) if kind == "pp"
-             else plane_features(jnp.asarray(x[:, :3]), jnp.asarray(x[:, 3])))
-        p = np.asarray(prob(f.astype(jnp.float32)))
+        p = np.asarray(prob(jnp.asarray(x, jnp.float32)))
         kept.append(x[(p > band) & (p < 1 - band)])
         got += len(kept[-1])
         if got >= n:

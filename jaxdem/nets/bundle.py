@@ -17,30 +17,37 @@ from pathlib import Path
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 from flax import nnx
 
 from ..shapes import Shape
-from .model import ContactNet, NetConfig, pair_features, plane_features
+from .model import ContactNet, NetConfig
 
-FORMAT = "jaxdem-contact-nets/1"
+FORMAT = "jaxdem-contact-nets/2"  # /2: features use the meshes stored in the nets
 
 
 @dataclass
 class ContactNets:
     """Nets for one shape. `predict_pair` / `predict_plane` are pure JAX (jit- and vmap-able)."""
 
-    shape_hash: str
+    shape: Shape
     nets: dict[str, ContactNet]
     meta: dict[str, Any] = field(default_factory=dict)
-    shape: Shape | None = None
+
+    @property
+    def shape_hash(self) -> str:
+        return self.shape.hash
 
     def predict_pair(self, rel_pos: jax.Array, rel_quat: jax.Array) -> dict[str, jax.Array]:
         """B's pose in A's unit frame -> flag probability, volume, area, point, normal."""
-        return self._net("pp").predict(pair_features(rel_pos, rel_quat))
+        net = self._net("pp")
+        return net.predict(net.features(jnp.concatenate([rel_pos, rel_quat], axis=-1)))
 
     def predict_plane(self, normal: jax.Array, distance: jax.Array) -> dict[str, jax.Array]:
         """Plane {x . n >= d} in the particle's unit frame -> the same fields."""
-        return self._net("pb").predict(plane_features(normal, distance))
+        net = self._net("pb")
+        x = jnp.concatenate([normal, jnp.asarray(distance)[..., None]], axis=-1)
+        return net.predict(net.features(x))
 
     def _net(self, kind: str) -> ContactNet:
         if kind not in self.nets:
@@ -74,9 +81,7 @@ class ContactNets:
         for kind, net in self.nets.items():
             io.save(path / kind, nnx.state(net), force=True)
         io.wait_until_finished()
-        if self.shape is not None:
-            self.check_shape(self.shape)
-            self.shape.save(path / "shape.npz")
+        self.shape.save(path / "shape.npz")
         meta = {**self.meta, "format": FORMAT, "shape_hash": self.shape_hash,
                 "kinds": {k: {"cls": _cfg(n.classifier), "reg": _cfg(n.regressor)}
                           for k, n in self.nets.items()}}
@@ -94,15 +99,19 @@ class ContactNets:
         if not (path / "meta.json").is_file():
             raise ValueError(f"{path} is not a jaxdem nets checkpoint (no meta.json)")
         meta = json.loads((path / "meta.json").read_text())
+        if meta.get("format") != FORMAT or not (path / "shape.npz").is_file():
+            raise ValueError(f"{path} holds nets of format {meta.get('format')!r} (or no shape.npz), "
+                             f"this version reads {FORMAT!r}: retrain with `jaxdem train`")
+        stored = Shape.load(path / "shape.npz")
         io = ocp.StandardCheckpointer()
         nets = {}
         for kind, cfg in meta["kinds"].items():
             c, r = NetConfig(**cfg["cls"]), NetConfig(**cfg["reg"])
-            abstract = nnx.eval_shape(lambda: ContactNet(kind, c, r, nnx.Rngs(0)))
+            abstract = nnx.eval_shape(lambda: ContactNet(kind, c, r, nnx.Rngs(0), stored.vertices,
+                                                         stored.faces))
             gdef, state = nnx.split(abstract)
             nets[kind] = nnx.merge(gdef, io.restore(path / kind, state))
-        stored = Shape.load(path / "shape.npz") if (path / "shape.npz").is_file() else None
-        out = cls(meta["shape_hash"], nets, meta, stored)
+        out = cls(stored, nets, meta)
         if shape is not None:
             out.check_shape(shape)
         return out

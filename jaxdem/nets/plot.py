@@ -16,7 +16,7 @@ from .training import MAE_FEATURES, features_targets
 
 def plot_predictions(net: ContactNet, ds: Dataset, png: str | Path, max_points: int = 20000) -> Path:
     plt = pyplot()
-    f, lab, _ = features_targets(ds)
+    f, lab, _ = features_targets(ds, net)
     c = np.flatnonzero(lab == 1)[:max_points]
     pred = jax.jit(net.predict)(jnp.asarray(f[c]))
     names = MAE_FEATURES[ds.kind]

@@ -23,7 +23,7 @@ import optax
 from flax import nnx
 
 from ..data import Dataset
-from .model import TARGETS, ContactNet, NetConfig, default_configs, pair_features, plane_features
+from .model import TARGETS, ContactNet, NetConfig, default_configs
 
 MAE_FEATURES = {"pp": ["volume", "area", "point_x", "point_y", "point_z",
                        "normal_x", "normal_y", "normal_z"],
@@ -50,18 +50,25 @@ class TrainConfig:
         return asdict(self)
 
 
-def features_targets(ds: Dataset) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def features(net: ContactNet, inputs: np.ndarray, chunk: int = 4096) -> np.ndarray:
+    """`net.features` of raw inputs (n, 7 or 4) as float32, in fixed-size jitted chunks."""
+    fn = jax.jit(net.features)
+    n = len(inputs)
+    x = np.zeros((-(-n // chunk) * chunk, inputs.shape[1]), np.float32)
+    x[:n] = inputs
+    x[n:] = inputs[0] if n else 0.0  # padding rows: any valid pose
+    return np.concatenate([np.asarray(fn(jnp.asarray(x[i:i + chunk])))
+                           for i in range(0, len(x), chunk)])[:n]
+
+
+def features_targets(ds: Dataset, net: ContactNet) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(features, labels, regression targets) as float32/int32 arrays."""
-    x, o = ds.inputs, ds.outputs
+    o = ds.outputs
+    cols = [np.sqrt(o["volume"])[:, None], np.sqrt(o["area"])[:, None], o["point"]]
     if ds.kind == "pp":
-        f = pair_features(jnp.asarray(x[:, :3]), jnp.asarray(x[:, 3:7]))
-        y = np.concatenate([np.sqrt(o["volume"])[:, None], np.sqrt(o["area"])[:, None],
-                            o["point"], o["normal"]], axis=1)
-    else:
-        f = plane_features(jnp.asarray(x[:, :3]), jnp.asarray(x[:, 3]))
-        y = np.concatenate([np.sqrt(o["volume"])[:, None], np.sqrt(o["area"])[:, None],
-                            o["point"]], axis=1)
-    return np.asarray(f, np.float32), o["flag"].astype(np.int32), y.astype(np.float32)
+        cols.append(o["normal"])
+    y = np.concatenate(cols, axis=1)
+    return features(net, ds.inputs), o["flag"].astype(np.int32), y.astype(np.float32)
 
 
 def split_indices(n: int, holdout: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -107,12 +114,13 @@ def train(ds: Dataset, cfg: TrainConfig = TrainConfig(), ckpt: str | Path | None
     """
     kind = ds.kind
     cls_cfg, reg_cfg = cfg.cls or default_configs(kind)[0], cfg.reg or default_configs(kind)[1]
-    f, lab, y = features_targets(ds)
+    shape = ds.shape
+    net = ContactNet(kind, cls_cfg, reg_cfg, nnx.Rngs(cfg.seed), shape.vertices, shape.faces)
+    f, lab, y = features_targets(ds, net)
     tr, va = split_indices(len(f), cfg.holdout, cfg.seed)
     trc, vac = tr[lab[tr] == 1], va[lab[va] == 1]
     if len(trc) == 0 or len(vac) == 0:
         raise ValueError("the training or held-out split holds no contacts: generate more samples")
-    net = ContactNet(kind, cls_cfg, reg_cfg, nnx.Rngs(cfg.seed))
     _set_normalisation(net, f[tr], lab[tr], y[tr])
     gdef, params, rest = nnx.split(net, nnx.Param, ...)
     n_batches = len(tr) // cfg.batch_size
@@ -195,7 +203,7 @@ def _save_train_state(ckpt: Path, params, opt_state, best, state: dict) -> None:
 def evaluate(net: ContactNet, ds: Dataset) -> dict[str, Any]:
     """Accuracy (%) of the classifier on all samples and MAE of the regressor on true contacts,
     per feature and their mean (the paper's Fig. 14 measure), in the unit frame."""
-    f, lab, _ = features_targets(ds)
+    f, lab, _ = features_targets(ds, net)
     pred = jax.jit(net.predict)(jnp.asarray(f))
     acc = float(np.mean((np.asarray(pred["flag"]) > 0.5) == (lab == 1)) * 100.0)
     c = lab == 1

@@ -1,0 +1,102 @@
+"""The shipped nets: present, small, for the library's shapes, and accurate on fresh exact data."""
+
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxdem.data import generate_dataset, load_dataset
+from jaxdem.nets import available_pretrained, evaluate, pretrained
+from jaxdem.nets.bundle import PRETRAINED_DIR
+from jaxdem.rotations import quat_conj, quat_to_matrix
+from jaxdem.shapes import bolt, sand, sphere
+
+SHAPES = {"sphere": lambda: sphere(400), "sand": lambda: sand(400, seed=0), "bolt": lambda: bolt(1000)}
+# Bounds on 2,000 fresh pp / 1,000 pb samples: the full-size test set's metrics (docs/BENCHMARKS.md)
+# minus a few standard errors of a sample this small.
+FLOORS = {"sphere": {"pp": (99.0, 1.0e-2), "pb": (99.3, 5e-3)},
+          "sand": {"pp": (98.0, 1.2e-2), "pb": (99.3, 5e-3)},
+          "bolt": {"pp": (95.5, 3.0e-2), "pb": (99.0, 8e-3)}}
+
+
+def test_all_shipped_and_small():
+    assert available_pretrained() == ["bolt", "sand", "sphere"]
+    size = sum(f.stat().st_size for f in PRETRAINED_DIR.rglob("*") if f.is_file())
+    assert size < 20e6
+    with pytest.raises(ValueError, match="no shipped nets named"):
+        pretrained("cube")
+
+
+@pytest.mark.parametrize("name", sorted(SHAPES))
+def test_shipped_nets_match_the_library_shape(name):
+    """If the shape generator ever changes, the shipped nets no longer describe its meshes."""
+    nets = pretrained(name)
+    shape = SHAPES[name]()
+    nets.check_shape(shape)
+    assert nets.shape.hash == shape.hash and set(nets.nets) == {"pp", "pb"}
+    meta = nets.meta
+    assert meta["recipe"]["script"] == f"python training/pretrained.py {name}"
+    assert meta["training"]["pp"]["data"]["samples"] >= 1_000_000
+    assert meta["training"]["pb"]["data"]["samples"] >= 500_000
+
+
+@pytest.fixture(scope="module")
+def fresh(tmp_path_factory):
+    """Small exact test sets with a seed no shipped net was trained or tested on."""
+    root = tmp_path_factory.mktemp("fresh")
+    out = {}
+    for name, make in SHAPES.items():
+        s = make()
+        generate_dataset(s, "pp", 2000, 4242, root / f"{name}_pp", workers=2, shard_size=1000,
+                         progress=False)
+        generate_dataset(s, "pb", 1000, 4242, root / f"{name}_pb", workers=2, shard_size=500,
+                         progress=False)
+        out[name] = (load_dataset(root / f"{name}_pp"), load_dataset(root / f"{name}_pb"))
+    return out
+
+
+@pytest.mark.parametrize("name", sorted(SHAPES))
+def test_shipped_nets_accuracy_on_fresh_data(name, fresh):
+    nets = pretrained(name)
+    for ds in fresh[name]:
+        m = evaluate(nets.nets[ds.kind], ds)
+        acc, mae = FLOORS[name][ds.kind]
+        assert m["accuracy"] >= acc, (name, ds.kind, m["accuracy"])
+        assert m["mae_mean"] <= mae, (name, ds.kind, m["mae_mean"])
+
+
+def test_sand_nets_respect_particle_swap(fresh):
+    """Identical grains: B seen from A and A seen from B overlap by the same volume, with the
+    normal reversed (rotated into the other frame). The nets learned both views separately."""
+    nets = pretrained("sand")
+    ds = fresh["sand"][0]
+    c = ds.outputs["flag"]
+    p, q = ds.inputs[c, :3], ds.inputs[c, 3:]
+    r = quat_to_matrix(q)
+    p_swap = -np.einsum("nji,nj->ni", r, p)  # A's centre in B's frame: -R^T p
+    f = jax.jit(nets.predict_pair)
+    a, b = f(jnp.asarray(p), jnp.asarray(q)), f(jnp.asarray(p_swap), jnp.asarray(quat_conj(q)))
+    v = ds.outputs["volume"][c]
+    assert np.mean(np.abs(np.asarray(a["volume"]) - np.asarray(b["volume"]))) < 0.1 * v.mean()
+    n_back = -np.einsum("nij,nj->ni", r, np.asarray(b["normal"]))
+    cos = np.sum(n_back * np.asarray(a["normal"]), axis=1)
+    assert np.median(cos) > 0.99
+
+
+def test_predict_pair_is_jit_and_vmap_able():
+    nets = pretrained("sand")
+    p = jnp.array([[0.9, 0.1, 0.0], [1.3, 0.0, 0.0]])
+    q = jnp.array([[1.0, 0.0, 0.0, 0.0]] * 2)
+    a = jax.jit(nets.predict_pair)(p, q)
+    b = jax.vmap(nets.predict_pair)(p, q)
+    for k in a:
+        np.testing.assert_allclose(a[k], b[k], rtol=1e-5, atol=1e-7)
+    assert a["flag"][0] > 0.5 > a["flag"][1]  # overlapping at 0.9 d_eq, apart beyond 2 r_bound
+
+
+def test_nets_directory_layout():
+    for name in available_pretrained():
+        d = Path(PRETRAINED_DIR / name)
+        assert {"meta.json", "shape.npz", "pp", "pb"} <= {x.name for x in d.iterdir()}
