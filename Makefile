@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench clean
+.PHONY: demo test bench nets clean
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV) || python3 -m venv $(VENV)
@@ -17,12 +17,21 @@ demo: $(STAMP)
 	    --samples 20000 --seed 0 --out out/demo/sand_pp --plot out/demo/sand_pp.png
 	$(PY) training/generate_dataset.py --shape sand --n-vertices 400 --kind pb \
 	    --samples 10000 --seed 0 --out out/demo/sand_pb --plot out/demo/sand_pb.png
+	$(VENV)/bin/jaxdem evaluate --nets sand --data out/demo/sand_pp out/demo/sand_pb \
+	    --plots out/demo/nets_sand
 
 test: $(STAMP)
 	$(PY) -m pytest -q tests
 
 bench: $(STAMP)
 	$(PY) benchmarks/geometry.py --out docs/BENCHMARKS.md
+	$(PY) benchmarks/nets_pretrained.py --out docs/BENCHMARKS.md
+	$(PY) benchmarks/nets_tradeoff.py --train data/sand400_pp_s1 --test data/sand400_pp_t1001 \
+	    --retime 3 --out docs/BENCHMARKS.md
+
+# The shipped nets, from scratch (datasets, guide nets, training, evaluation): hours on 2 cores.
+nets: $(STAMP)
+	$(PY) training/pretrained.py sphere sand bolt
 
 clean:
 	rm -rf out .pytest_cache

@@ -8,7 +8,7 @@ time of a jit-compiled forward pass over 10,000 contacts (after compilation) in 
 float64. Writes a table and a Pareto plot into docs/BENCHMARKS.md.
 
     python benchmarks/nets_tradeoff.py --train data/sand400_pp_s1 --test data/sand400_pp_t1001 \
-        --out docs/BENCHMARKS.md
+        --retime 3 --out docs/BENCHMARKS.md
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from flax import nnx  # noqa: E402
 
 from common import machine, write_section  # noqa: E402
 from jaxdem.data import Dataset, load_dataset  # noqa: E402
-from jaxdem.nets import ContactNet, NetConfig, TrainConfig, evaluate, train  # noqa: E402
+from jaxdem.nets import ContactNet, NetConfig, TrainConfig, direction_table, evaluate, train  # noqa: E402
 from jaxdem.nets.training import features  # noqa: E402
 from jaxdem.plotting import pyplot, save_figure  # noqa: E402
 
@@ -65,14 +65,14 @@ def time_inference(net, feats: np.ndarray, dtype, repeats: int) -> float:
     return statistics.median(ts)
 
 
-def retime(rows: list[dict], feats: np.ndarray, rounds: int, shape) -> None:
+def retime(rows: list[dict], feats: np.ndarray, rounds: int, table: np.ndarray) -> None:
     """Re-measure inference of every row, interleaved over `rounds` so all see the same load.
     Inference cost depends on the architecture only, so freshly initialised nets are timed."""
     times = {(r["width"], r["depth"], dt): [] for r in rows for dt in ("f32", "f64")}
     for _ in range(rounds):
         for r in rows:
             net = ContactNet("pp", NetConfig(8, 1), NetConfig(r["width"], r["depth"]), nnx.Rngs(0),
-                             shape.vertices, shape.faces)
+                             table)
             for dt, dtype in (("f32", jnp.float32), ("f64", jnp.float64)):
                 times[(r["width"], r["depth"], dt)].append(time_inference(net, feats, dtype, 3))
     for r in rows:
@@ -167,8 +167,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--train", required=True, help="sand pp dataset (paper sampler)")
     ap.add_argument("--test", required=True, help="sand pp dataset made with another seed")
-    ap.add_argument("--train-samples", type=int, default=300_000)
-    ap.add_argument("--epochs", type=int, default=10)
+    ap.add_argument("--train-samples", type=int, default=200_000)
+    ap.add_argument("--epochs", type=int, default=8)
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--widths", type=int, nargs="+", default=list(WIDTHS))
     ap.add_argument("--depths", type=int, nargs="+", default=list(DEPTHS))
@@ -179,7 +179,8 @@ def main() -> None:
     a = ap.parse_args()
     tr, te = contacts(load_dataset(a.train), a.train_samples), contacts(load_dataset(a.test))
     shape = te.shape
-    probe = ContactNet("pp", NetConfig(8, 1), NetConfig(8, 1), nnx.Rngs(0), shape.vertices, shape.faces)
+    table = direction_table(shape.vertices, shape.faces)
+    probe = ContactNet("pp", NetConfig(8, 1), NetConfig(8, 1), nnx.Rngs(0), table)
     feats = features(probe, te.inputs)
     feats = np.resize(feats, (10_000, feats.shape[1]))
     raw = Path(a.json)
@@ -197,14 +198,14 @@ def main() -> None:
             tmp.replace(raw)  # resumable: a killed sweep keeps its finished rows
     rows.sort(key=lambda r: (r["depth"], r["width"]))
     if a.retime:
-        retime(rows, feats, a.retime, te.shape)
+        retime(rows, feats, a.retime, table)
         raw.write_text(json.dumps(rows, indent=1))
     rec = recommend(rows)
     png = "nets_tradeoff.png"
     if a.out:
         plot(rows, Path(a.out).parent / png)
-        meta = {"cmd": "python benchmarks/nets_tradeoff.py --train data/sand400_pp_s1 "
-                       "--test data/sand400_pp_t1001 --out docs/BENCHMARKS.md",
+        meta = {"cmd": "python benchmarks/nets_tradeoff.py --train data/sand400_pp_s1 --test "
+                       f"data/sand400_pp_t1001 --retime {a.retime} --out docs/BENCHMARKS.md",
                 "date": dt.date.today().isoformat(), "train": a.train, "test": a.test,
                 "train_samples": a.train_samples, "train_contacts": len(tr), "test_contacts": len(te),
                 "epochs": a.epochs, "repeats": a.repeats if not a.retime else 3 * a.retime,

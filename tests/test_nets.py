@@ -10,7 +10,8 @@ import pytest
 from jaxdem.cli import main
 from jaxdem.data import concat_datasets, generate_dataset, load_dataset
 from jaxdem.nets import ContactNets, NetConfig, TrainConfig, evaluate, train
-from jaxdem.nets.model import MeshGeometry, pair_features, plane_features, radial
+from jaxdem.nets.features import (MeshGeometry, cube_directions, direction_table, lookup,
+                                  pair_features, plane_features, radial_hit)
 from jaxdem.rotations import random_directions, random_quaternions
 from jaxdem.shapes import sand, sphere
 
@@ -28,30 +29,45 @@ def data(tmp_path_factory):
 
 
 def test_rotation_features_have_no_quaternion_seam():
-    g = MeshGeometry.of(sand(400).vertices, sand(400).faces)
+    g = direction_table(sand(400).vertices, sand(400).faces)
     q = random_quaternions(np.random.default_rng(0), 50)
     p = np.ones((50, 3))
     np.testing.assert_allclose(pair_features(p, q, g), pair_features(p, -q, g), atol=1e-6)
 
 
 def test_gap_features_bracket_the_contact_flag(data):
-    """Radial gap > 0 implies contact and support gap < 0 implies none, exactly (pp and pb)."""
+    """Radial gap > 0 implies contact and support gap < 0 implies none (pp and pb), up to the
+    direction table's interpolation error."""
     root, s = data
-    g = MeshGeometry.of(s.vertices, s.faces)
+    table = direction_table(s.vertices, s.faces)
     for kind in ("pp", "pb"):
         ds = load_dataset(root / kind)
         x = ds.inputs
-        f = np.asarray(pair_features(x[:, :3], x[:, 3:], g) if kind == "pp"
-                       else plane_features(x[:, :3], x[:, 3], g))
+        f = np.asarray(pair_features(x[:, :3], x[:, 3:], table) if kind == "pp"
+                       else plane_features(x[:, :3], x[:, 3], table))
         radial_gap, support_gap = (f[:, 14], f[:, 15]) if kind == "pp" else (f[:, 5], f[:, 4])
         flag = ds.outputs["flag"]
-        assert flag[radial_gap > 1e-5].all() and not flag[support_gap < -1e-5].any()
+        assert flag[radial_gap > 5e-3].all() and not flag[support_gap < -5e-3].any()
         assert 0.3 < np.mean(radial_gap > 0) < np.mean(flag)  # informative, but not the whole story
-    # the ray cast finds the sphere's surface: rho = r_inner..r_bound in every direction
-    sp = sphere(400)
-    rho = np.asarray(radial(MeshGeometry.of(sp.vertices, sp.faces),
-                            jnp.asarray(random_directions(np.random.default_rng(1), 500))))
-    assert sp.r_inner - 1e-6 <= rho.min() and rho.max() <= sp.r_bound + 1e-6
+
+
+def test_direction_table_interpolates_the_exact_ray_casts():
+    """Off-node directions: the table's rho, h and normal match exact ray casts and the exact
+    support function; for a sphere rho lies between r_inner and r_bound."""
+    for s in (sand(400), sphere(400)):
+        table = direction_table(s.vertices, s.faces)
+        d = jnp.asarray(random_directions(np.random.default_rng(1), 2000), jnp.float32)
+        got = np.asarray(lookup(jnp.asarray(table), d))
+        g = MeshGeometry.of(s.vertices, s.faces)
+        rho, nrm = (np.asarray(a) for a in radial_hit(g, d))
+        h = np.max(np.asarray(d) @ s.vertices.T, axis=1)
+        assert np.median(np.abs(got[:, 0] - rho)) < 2e-3 and np.max(np.abs(got[:, 0] - rho)) < 2e-2
+        assert np.max(np.abs(got[:, 1] - h)) < 5e-3 and np.all(got[:, 1] >= rho - 5e-3)
+        assert np.median(np.sum(got[:, 2:] * nrm, axis=1)) > 0.995
+    assert s.r_inner - 1e-3 <= got[:, 0].min() and got[:, 0].max() <= s.r_bound + 1e-3
+    nodes = cube_directions(4).reshape(-1, 3)
+    np.testing.assert_allclose(np.linalg.norm(nodes, axis=1), 1.0)
+    assert len(np.unique(np.round(nodes, 9), axis=0)) == 6 * 4 ** 2 + 2  # faces share edge nodes
 
 
 def test_train_evaluate_save_load(data, tmp_path):

@@ -1,9 +1,10 @@
 """Neural contact models (Flax nnx): featurisation, MLPs, training, evaluation, checkpoints."""
 
 from .bundle import ContactNets, available_pretrained, load_nets, pretrained
-from .model import ContactNet, MeshGeometry, NetConfig, default_configs, pair_features, plane_features
+from .features import direction_table, lookup, pair_features, plane_features
+from .model import ContactNet, NetConfig, default_configs
 from .training import TrainConfig, evaluate, features, features_targets, train
 
-__all__ = ["ContactNets", "ContactNet", "MeshGeometry", "NetConfig", "TrainConfig",
-           "available_pretrained", "default_configs", "evaluate", "features", "features_targets",
+__all__ = ["ContactNets", "ContactNet", "NetConfig", "TrainConfig",
+           "available_pretrained", "default_configs", "direction_table", "lookup", "evaluate", "features", "features_targets",
            "load_nets", "pair_features", "plane_features", "pretrained", "train"]

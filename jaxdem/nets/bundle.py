@@ -18,6 +18,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import nnx
 
 from ..shapes import Shape
@@ -59,8 +60,6 @@ class ContactNets:
         """Content hash of the weights and normalisation (16 hex), to name the nets in metadata."""
         import hashlib
 
-        import numpy as np
-
         h = hashlib.sha256(self.shape_hash.encode())
         for kind in sorted(self.nets):
             for leaf in jax.tree.leaves(nnx.state(self.nets[kind])):
@@ -83,7 +82,8 @@ class ContactNets:
         io.wait_until_finished()
         self.shape.save(path / "shape.npz")
         meta = {**self.meta, "format": FORMAT, "shape_hash": self.shape_hash,
-                "kinds": {k: {"cls": _cfg(n.classifier), "reg": _cfg(n.regressor)}
+                "kinds": {k: {"cls": _cfg(n.classifier), "reg": _cfg(n.regressor),
+                              "table_shape": list(n.table_a[...].shape)}
                           for k, n in self.nets.items()}}
         tmp = path / ".meta.json.tmp"
         tmp.write_text(json.dumps(meta, indent=1, sort_keys=True))
@@ -107,8 +107,8 @@ class ContactNets:
         nets = {}
         for kind, cfg in meta["kinds"].items():
             c, r = NetConfig(**cfg["cls"]), NetConfig(**cfg["reg"])
-            abstract = nnx.eval_shape(lambda: ContactNet(kind, c, r, nnx.Rngs(0), stored.vertices,
-                                                         stored.faces))
+            blank = np.zeros(cfg["table_shape"], np.float32)  # values come from the checkpoint
+            abstract = nnx.eval_shape(lambda: ContactNet(kind, c, r, nnx.Rngs(0), blank))
             gdef, state = nnx.split(abstract)
             nets[kind] = nnx.merge(gdef, io.restore(path / kind, state))
         out = cls(stored, nets, meta)

@@ -23,6 +23,7 @@ import optax
 from flax import nnx
 
 from ..data import Dataset
+from .features import direction_table
 from .model import TARGETS, ContactNet, NetConfig, default_configs
 
 MAE_FEATURES = {"pp": ["volume", "area", "point_x", "point_y", "point_z",
@@ -115,7 +116,8 @@ def train(ds: Dataset, cfg: TrainConfig = TrainConfig(), ckpt: str | Path | None
     kind = ds.kind
     cls_cfg, reg_cfg = cfg.cls or default_configs(kind)[0], cfg.reg or default_configs(kind)[1]
     shape = ds.shape
-    net = ContactNet(kind, cls_cfg, reg_cfg, nnx.Rngs(cfg.seed), shape.vertices, shape.faces)
+    net = ContactNet(kind, cls_cfg, reg_cfg, nnx.Rngs(cfg.seed),
+                     direction_table(shape.vertices, shape.faces))
     f, lab, y = features_targets(ds, net)
     tr, va = split_indices(len(f), cfg.holdout, cfg.seed)
     trc, vac = tr[lab[tr] == 1], va[lab[va] == 1]
