@@ -1,0 +1,1 @@
+"""Contact backends (Stage 3, in progress): analytic spheres so far."""
