@@ -134,8 +134,10 @@ def cmd_train(args: argparse.Namespace) -> int:
     ContactNets(ds.shape, nets, meta).save(out)
     (out / f"epochs_{args.kind}.json").write_text(json.dumps(history, indent=1))
     last = history[-1] if history else {}
-    print(f"{args.kind} nets -> {out}: {info['epochs_run']} epochs, best held-out loss "
-          f"{info['best_val_loss']:.5f}, last epoch {last.get('seconds', 0):.2f} s")
+    print(f"{args.kind} nets -> {out}: {info['epochs_run']} epochs, best held-out classifier NLL "
+          f"{info['best_val_nll']:.5f} and regressor loss {info['best_val_reg']:.5f} (epochs "
+          f"{info['best_epoch'].get('cls')}, {info['best_epoch']['reg']}), last epoch "
+          f"{last.get('seconds', 0):.2f} s")
     return 0
 
 

@@ -49,5 +49,6 @@ def sphere_plane(x: Array, r: Array, point: Array, normal: Array) -> dict[str, A
     into the domain, `point` lies on it. Normal from the sphere to the wall (= -normal)."""
     dist = jnp.sum((x - point) * normal, axis=-1)
     vol, area = cap(r, dist)
-    return {"flag": vol > 0, "volume": vol, "area": area,
-            "normal": jnp.broadcast_to(-normal, x.shape), "point": x - dist[..., None] * normal}
+    shape = jnp.broadcast_shapes(x.shape, normal.shape)
+    return {"flag": vol > 0, "volume": vol, "area": area, "normal": jnp.broadcast_to(-normal, shape),
+            "point": x - dist[..., None] * normal}

@@ -131,15 +131,20 @@ def train(ds: Dataset, cfg: TrainConfig = TrainConfig(), ckpt: str | Path | None
     sched = optax.cosine_decay_schedule(cfg.lr, cfg.epochs * n_batches, cfg.lr_final / cfg.lr)
     tx = optax.adam(sched)
     opt_state = tx.init(params)
-    state = {"epoch": 0, "best": float("inf"), "bad": 0, "history": []}
-    best_params = params
+    # classifier and regressor stop independently: each keeps its weights of its best
+    # held-out epoch (the classifier overfits hard boundary data long before the regressor)
+    state = {"epoch": 0, "best": {"cls": float("inf"), "reg": float("inf")},
+             "bad": {"cls": 0, "reg": 0}, "history": []}
+    best = {"cls": params, "reg": params}
     ckpt = Path(ckpt).resolve() if ckpt else None
     if ckpt and (ckpt / "train_state.json").exists():
         state = json.loads((ckpt / "train_state.json").read_text())
-        target = {"params": params, "opt": opt_state, "best": params}
+        target = {"params": params, "opt": opt_state, "best_cls": params, "best_reg": params}
         got = _ckpt_io().restore(ckpt / "train_ckpt", target)
-        params, opt_state, best_params = got["params"], got["opt"], got["best"]
+        params, opt_state = got["params"], got["opt"]
+        best = {"cls": got["best_cls"], "reg": got["best_reg"]}
         log(f"resumed from {ckpt} at epoch {state['epoch']}")
+    parts = ("cls", "reg") if cfg.fit_classifier else ("reg",)
 
     reg_batch = max(1, len(trc) // n_batches)
     val = tuple(jnp.asarray(a) for a in (f[va], lab[va], f[vac], y[vac]))
@@ -161,7 +166,7 @@ def train(ds: Dataset, cfg: TrainConfig = TrainConfig(), ckpt: str | Path | None
 
     bar = tqdm(total=cfg.epochs, initial=state["epoch"], unit="epoch", disable=not progress)
     last = cfg.epochs if stop_after is None else min(cfg.epochs, stop_after)
-    while state["epoch"] < last and state["bad"] < cfg.patience:
+    while state["epoch"] < last and min(state["bad"][k] for k in parts) < cfg.patience:
         t0 = time.perf_counter()
         rng = np.random.default_rng([cfg.seed, state["epoch"]])
         idx = rng.permutation(tr)[: n_batches * cfg.batch_size].reshape(n_batches, -1)
@@ -172,30 +177,36 @@ def train(ds: Dataset, cfg: TrainConfig = TrainConfig(), ckpt: str | Path | None
                "val_nll": float(vn), "val_reg": float(vm), "seconds": time.perf_counter() - t0}
         state["history"].append(rec)
         state["epoch"] += 1
-        if rec["val_loss"] < state["best"]:
-            state["best"], state["bad"], best_params = rec["val_loss"], 0, params
-        else:
-            state["bad"] += 1
+        for k, val in (("cls", rec["val_nll"]), ("reg", rec["val_reg"])):
+            if val < state["best"][k]:
+                state["best"][k], state["bad"][k], best[k] = val, 0, params
+            else:
+                state["bad"][k] += 1
         if ckpt:
-            _save_train_state(ckpt, params, opt_state, best_params, state)
+            _save_train_state(ckpt, params, opt_state, best, state)
         bar.update(1)
         bar.set_postfix(train=f"{rec['train_loss']:.4f}", val=f"{rec['val_loss']:.4f}")
     bar.close()
-    net = nnx.merge(gdef, best_params, rest)
+    net = nnx.merge(gdef, nnx.State({**best["reg"], "classifier": best["cls"]["classifier"]}), rest)
     info = {"config": {**cfg.to_dict(), "cls": cls_cfg.to_dict(), "reg": reg_cfg.to_dict()},
-            "epochs_run": state["epoch"], "best_val_loss": state["best"],
-            "stopped_early": state["bad"] >= cfg.patience, "history": state["history"],
+            "epochs_run": state["epoch"], "best_val_nll": state["best"]["cls"],
+            "best_val_reg": state["best"]["reg"],
+            "best_epoch": {k: 1 + int(np.argmin([h[f"val_{'nll' if k == 'cls' else 'reg'}"]
+                                                 for h in state["history"]])) for k in parts},
+            "stopped_early": min(state["bad"][k] for k in parts) >= cfg.patience,
+            "history": state["history"],
             "train_samples": int(len(tr)), "holdout_samples": int(len(va)),
             "data": {k: ds.meta[k] for k in ("kind", "seed", "samples", "sampler_version",
                                              "shape_hash", "n_vertices", "parts") if k in ds.meta}}
     return net, info
 
 
-def _save_train_state(ckpt: Path, params, opt_state, best, state: dict) -> None:
+def _save_train_state(ckpt: Path, params, opt_state, best: dict, state: dict) -> None:
     """Checkpoint atomically: orbax writes a temporary directory and renames it."""
     ckpt.mkdir(parents=True, exist_ok=True)
     io = _ckpt_io()
-    io.save(ckpt / "train_ckpt", {"params": params, "opt": opt_state, "best": best}, force=True)
+    io.save(ckpt / "train_ckpt", {"params": params, "opt": opt_state, "best_cls": best["cls"],
+                                  "best_reg": best["reg"]}, force=True)
     io.wait_until_finished()
     tmp = ckpt / ".train_state.json.tmp"
     tmp.write_text(json.dumps(state))

@@ -1,0 +1,102 @@
+"""Static Model and dynamic State of a DEM scene (the MJX split, DESIGN §5), both pytrees.
+
+Model: what does not change during a run — per-particle mass, principal inertia, size d_eq and
+bounding radius, materials, gravity, dt, wall normals, and the static choice of contact backends
+(meta fields: changing them recompiles). State: positions, quaternions (body -> world), velocities,
+body-frame angular momenta, the forces of the last evaluation (kick-drift-kick), tangential
+spring history keyed by partner id, wall positions and velocities, time and step count.
+SI units throughout; float64 state (positions ~0.1 m move by ~1e-7 m per step).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields, replace
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+Array = jax.Array
+
+
+def _pytree(data: tuple[str, ...]):
+    """Register a dataclass as a pytree whose `data` fields are leaves and the rest static."""
+    def wrap(cls):
+        names = [f.name for f in fields(cls)]
+        return jax.tree_util.register_dataclass(
+            cls, data_fields=[n for n in names if n in data], meta_fields=[n for n in names if n not in data])
+    return wrap
+
+
+@_pytree(data=("mass", "inertia", "d_eq", "r_bound", "kn", "kt", "mu", "damping", "gravity",
+               "dt", "wall_normal", "pp_params", "pb_params"))
+@dataclass(frozen=True)
+class Model:
+    """Static scene description; `pp_backend` / `pb_backend` are None when a scene lacks that
+    interaction (it is then neither traced nor evaluated)."""
+
+    mass: Array  # (N,)
+    inertia: Array  # (N, 3) principal moments (the canonical frame's axes)
+    d_eq: Array  # (N,)
+    r_bound: Array  # (N,) bounding radius in metres
+    kn: Array  # N/m^5: F = kn V A
+    kt: Array  # N/m^3: dF_t = -kt A v_t dt
+    mu: Array
+    damping: Array  # local (Cundall) damping coefficient c
+    gravity: Array  # (3,)
+    dt: Array
+    wall_normal: Array  # (W, 3) unit normals pointing into the domain
+    pp_params: Any = None  # backend parameters (e.g. the nets' weights), a pytree
+    pb_params: Any = None
+    pp_backend: str | None = None  # "sphere" | "neural" | None
+    pb_backend: str | None = None
+    pp_static: Any = None  # hashable backend constants (e.g. the nets' graph definition)
+    pb_static: Any = None
+    history_slots: int = 12  # tangential springs kept per particle (partners j > i)
+    skin: float = 0.0
+
+    @property
+    def n(self) -> int:
+        return self.mass.shape[0]
+
+    @property
+    def n_walls(self) -> int:
+        return self.wall_normal.shape[0]
+
+
+@_pytree(data=("x", "q", "v", "pi", "force", "torque", "hist_j", "hist_f", "hist_w", "wall_x",
+               "wall_v", "wall_force", "t", "step", "stats"))
+@dataclass(frozen=True)
+class State:
+    x: Array  # (N, 3) centroid positions
+    q: Array  # (N, 4) body -> world quaternions
+    v: Array  # (N, 3)
+    pi: Array  # (N, 3) body-frame angular momentum
+    force: Array  # (N, 3) last evaluated total force (incl. gravity, damping excluded)
+    torque: Array  # (N, 3) world frame
+    hist_j: Array  # (N, K) partner ids j > i of stored tangential springs (-1: empty)
+    hist_f: Array  # (N, K, 3) springs: tangential force on j
+    hist_w: Array  # (N, W, 3) particle-wall springs: tangential force on the particle
+    wall_x: Array  # (W, 3) a point of each wall
+    wall_v: Array  # (W, 3) prescribed wall velocities
+    wall_force: Array  # (W, 3) force the particles exert on each wall
+    t: Array
+    step: Array
+    stats: dict = field(default_factory=dict)  # per-step diagnostics (contacts, overflow counts)
+
+    def replace(self, **kw) -> "State":
+        return replace(self, **kw)
+
+
+def zeros_state(x: Array, q: Array, v: Array, omega_body: Array, inertia: Array, wall_x: Array,
+                wall_v: Array, slots: int) -> State:
+    """A State at rest in its history; angular momentum from a body-frame angular velocity."""
+    n, w = x.shape[0], wall_x.shape[0]
+    z = jnp.zeros((n, 3), x.dtype)
+    stats = {"contacts_pp": jnp.zeros((), jnp.int32), "contacts_pb": jnp.zeros((), jnp.int32),
+             "history_dropped": jnp.zeros((), jnp.int32), "elastic": jnp.zeros((), x.dtype)}
+    return State(x=x, q=q, v=v, pi=omega_body * inertia, force=z, torque=z,
+                 hist_j=jnp.full((n, slots), -1, jnp.int32), hist_f=jnp.zeros((n, slots, 3), x.dtype),
+                 hist_w=jnp.zeros((n, w, 3), x.dtype),
+                 wall_x=wall_x, wall_v=wall_v, wall_force=jnp.zeros((w, 3), x.dtype),
+                 t=jnp.zeros((), x.dtype), step=jnp.zeros((), jnp.int32), stats=stats)

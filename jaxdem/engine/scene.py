@@ -1,0 +1,307 @@
+"""Scene builder and Simulation runner: what a researcher uses from a notebook.
+
+    scene = Scene(gravity=(0, 0, -9.81))
+    scene.add_spheres(d_eq=0.01, positions=xyz)                  # analytic spheres
+    scene.add_particles(sand(400), d_eq=0.01, positions=xyz)     # mesh particles
+    scene.add_wall(point=(0, 0, 0), normal=(0, 0, 1))
+    sim = Simulation(scene, dt=1e-5)                             # backends chosen from the scene
+    out = sim.run(10_000, chunk=500)
+
+Backends: a scene of spheres uses the analytic `sphere` backend; mesh particles use their
+shape's `neural` nets (shipped nets are found by shape hash, or pass `nets=`). Interaction kinds
+a scene lacks are not traced (no walls: no particle-wall code; one particle: no pair code).
+Runs are jitted `lax.scan` chunks; between chunks the runner reallocates an overflowing
+neighbour list or contact buffer and reruns the chunk, and stops with a named error on NaN/inf
+or a runaway velocity.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass, field
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..shapes import Shape
+from .model import Model, State, zeros_state
+from .rigid import kinetic_energy
+from .step import step
+
+
+@dataclass
+class _Group:
+    shape: Shape | None  # None: analytic sphere
+    d_eq: float
+    x: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    w: np.ndarray
+    density: float
+
+
+@dataclass
+class Scene:
+    """Particles, walls, materials and gravity (SI units)."""
+
+    gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)
+    kn: float = 1e14
+    kt: float = 1e5
+    mu: float = 0.3
+    damping: float = 0.7
+    groups: list = field(default_factory=list)
+    walls: list = field(default_factory=list)
+
+    def _add(self, shape, d_eq, positions, quats, velocities, omegas, density) -> "Scene":
+        x = np.atleast_2d(np.asarray(positions, float))
+        n = len(x)
+        q = np.tile([1.0, 0, 0, 0], (n, 1)) if quats is None else np.atleast_2d(np.asarray(quats, float))
+        v = np.zeros((n, 3)) if velocities is None else np.broadcast_to(velocities, (n, 3)).astype(float)
+        w = np.zeros((n, 3)) if omegas is None else np.broadcast_to(omegas, (n, 3)).astype(float)
+        if x.shape[1] != 3 or q.shape != (n, 4):
+            raise ValueError(f"positions must be (n, 3) and quats (n, 4); got {x.shape}, {q.shape}")
+        if d_eq <= 0 or density <= 0:
+            raise ValueError(f"d_eq ({d_eq}) and density ({density}) must be positive")
+        q = q / np.linalg.norm(q, axis=1, keepdims=True)
+        self.groups.append(_Group(shape, float(d_eq), x, q, v, w, float(density)))
+        return self
+
+    def add_spheres(self, d_eq: float, positions, velocities=None, omegas=None,
+                    density: float = 2650.0) -> "Scene":
+        """Spheres of diameter d_eq (analytic contact geometry)."""
+        return self._add(None, d_eq, positions, None, velocities, omegas, density)
+
+    def add_particles(self, shape: Shape, d_eq: float, positions, quats=None, velocities=None,
+                      omegas=None, density: float = 2650.0) -> "Scene":
+        """Mesh particles of one shape scaled to d_eq; quats (w, x, y, z) body -> world;
+        omegas are body-frame angular velocities."""
+        return self._add(shape, d_eq, positions, quats, velocities, omegas, density)
+
+    def add_wall(self, point, normal, velocity=(0.0, 0.0, 0.0)) -> "Scene":
+        """Plane wall through `point`; `normal` points into the domain (the particles' side)."""
+        n = np.asarray(normal, float)
+        if np.linalg.norm(n) == 0:
+            raise ValueError("a wall normal must be non-zero")
+        self.walls.append((np.asarray(point, float), n / np.linalg.norm(n), np.asarray(velocity, float)))
+        return self
+
+    def add_box(self, lo, hi, top: bool = False) -> "Scene":
+        """Walls on the faces of the box [lo, hi] facing inwards (no top unless `top`)."""
+        lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+        for a in range(3):
+            e = np.eye(3)[a]
+            self.add_wall(lo, e)
+            if a < 2 or top:
+                self.add_wall(hi, -e)
+        return self
+
+    @property
+    def n(self) -> int:
+        return sum(len(g.x) for g in self.groups)
+
+
+def _masses(g: _Group) -> tuple[float, np.ndarray, float]:
+    """Mass, principal inertia and bounding radius of one particle of a group."""
+    if g.shape is None:
+        m = g.density * math.pi / 6 * g.d_eq ** 3
+        return m, np.full(3, 0.1 * m * g.d_eq ** 2), 0.5 * g.d_eq
+    return (g.density * g.shape.volume * g.d_eq ** 3, g.density * g.shape.inertia * g.d_eq ** 5,
+            g.shape.r_bound * g.d_eq)
+
+
+def critical_dt(model: Model, overlap: float = 0.05) -> float:
+    """Estimated critical step 2 sqrt(m / k) for the smallest particle, with k = dF/d(delta) of
+    two equal spheres of its size at an overlap of `overlap` d_eq (F = kn V A grows as delta^3,
+    so the estimate holds up to that overlap)."""
+    k = int(np.argmin(np.asarray(model.mass)))
+    r = 0.5 * float(model.d_eq[k])
+    delta = overlap * 2 * r
+    stiff = 1.5 * float(model.kn) * math.pi ** 2 * r ** 2 * delta ** 2
+    return 2.0 * math.sqrt(float(model.mass[k]) / stiff)
+
+
+class SimulationError(RuntimeError):
+    """A run stopped: the message names the step, the particle and the likely cause."""
+
+
+class Simulation:
+    """Model, State and neighbour list of a scene, and a chunked, jitted runner."""
+
+    def __init__(self, scene: Scene, dt: float, nets=None, skin: float | None = None,
+                 contact_capacity: int | None = None, max_speed: float = 100.0,
+                 dtype=jnp.float64):
+        if not scene.groups:
+            raise ValueError("the scene has no particles: add_spheres or add_particles first")
+        self.scene, self.max_speed, self.dtype = scene, max_speed, dtype
+        with jax.enable_x64(dtype == jnp.float64):
+            self.model, self.state = self._build(scene, float(dt), nets)
+            d = float(np.max(np.asarray(self.model.d_eq)))
+            self.skin = 0.1 * d if skin is None else float(skin)
+            self.model = _replace(self.model, skin=self.skin)
+            self.capacity = contact_capacity or max(64, 8 * self.model.n)
+            self._nbr_fn, self.nbrs = self._neighbours()
+            self.state = self._evaluate(self.state)
+        est = critical_dt(self.model)
+        if dt > est:
+            warnings.warn(f"dt = {dt:g} s exceeds the estimated critical step {est:.3g} s "
+                          f"(2 sqrt(m/k) at 5 % overlap): the run may blow up; reduce dt",
+                          stacklevel=2)
+        self._chunks: dict = {}
+
+    # ---- construction -------------------------------------------------------------------
+    def _build(self, scene: Scene, dt: float, nets) -> tuple[Model, State]:
+        props = [_masses(g) for g in scene.groups]
+        count = [len(g.x) for g in scene.groups]
+        rep = lambda vals: np.repeat(np.asarray(vals), count, axis=0)  # noqa: E731
+        mass, inertia, r_bound = rep([p[0] for p in props]), rep([p[1] for p in props]), rep([p[2] for p in props])
+        d_eq = rep([g.d_eq for g in scene.groups])
+        n = int(sum(count))
+        need_pp, need_pb = n >= 2, bool(scene.walls)  # model only what the scene requires
+        pp = pb = pp_params = pb_params = pp_static = pb_static = None
+        if all(g.shape is None for g in scene.groups):
+            pp, pb = ("sphere" if need_pp else None), ("sphere" if need_pb else None)
+        elif need_pp or need_pb:
+            from flax import nnx
+
+            nets = _nets_for(scene, nets)
+            if need_pp:
+                pp = "neural"
+                pp_static, pp_params = nnx.split(nets.nets["pp"])
+            if need_pb:
+                pb = "neural"
+                pb_static, pb_params = nnx.split(nets.nets["pb"])
+        f = lambda a: jnp.asarray(a, self.dtype)  # noqa: E731
+        walls = scene.walls
+        wall_n = f(np.array([w[1] for w in walls]).reshape(-1, 3))
+        model = Model(mass=f(mass), inertia=f(inertia), d_eq=f(d_eq), r_bound=f(r_bound),
+                      kn=f(scene.kn), kt=f(scene.kt), mu=f(scene.mu), damping=f(scene.damping),
+                      gravity=f(scene.gravity), dt=f(dt), wall_normal=wall_n,
+                      pp_params=pp_params, pb_params=pb_params, pp_backend=pp, pb_backend=pb,
+                      pp_static=pp_static, pb_static=pb_static)
+        x = np.concatenate([g.x for g in scene.groups])
+        q = np.concatenate([g.q for g in scene.groups])
+        v = np.concatenate([g.v for g in scene.groups])
+        w = np.concatenate([g.w for g in scene.groups])
+        state = zeros_state(f(x), f(q), f(v), f(w), model.inertia,
+                            f(np.array([w_[0] for w_ in walls]).reshape(-1, 3)),
+                            f(np.array([w_[2] for w_ in walls]).reshape(-1, 3)), model.history_slots)
+        return model, state
+
+    def _neighbours(self):
+        from jax_md import partition, space
+
+        if self.model.pp_backend is None:
+            return None, None
+        disp, _ = space.free()
+        cutoff = 2 * float(np.max(np.asarray(self.model.r_bound))) + self.skin
+        # all-pairs rebuilds (no cell list: free space has no box); rebuilt only when a particle
+        # has moved half the skin, the check itself is O(N)
+        fn = partition.neighbor_list(disp, jnp.ones(3), cutoff, dr_threshold=self.skin,
+                                     capacity_multiplier=1.5, disable_cell_list=True,
+                                     format=partition.NeighborListFormat.OrderedSparse)
+        return fn, fn.allocate(self.state.x)
+
+    def _evaluate(self, state: State) -> State:
+        from .step import evaluate
+
+        return jax.jit(evaluate, static_argnums=3)(self.model, state, self.nbrs, self.capacity)
+
+    # ---- running ----------------------------------------------------------------------------
+    def _chunk_fn(self, steps: int):
+        key = (steps, self.capacity)
+        if key not in self._chunks:
+            cap = self.capacity
+
+            def run(model, state, nbrs):
+                def body(carry, _):
+                    s, nb = carry
+                    s, nb = step(model, s, nb, cap)
+                    ok = jnp.all(jnp.isfinite(s.x)) & jnp.all(jnp.isfinite(s.v))
+                    out = {"ok": ok, "kinetic": kinetic_energy(model.mass, s.v, s.pi, model.inertia),
+                           "potential": -jnp.sum(model.mass * (s.x @ model.gravity)),
+                           "elastic": s.stats["elastic"], "contacts_pp": s.stats["contacts_pp"],
+                           "contacts_pb": s.stats["contacts_pb"],
+                           "max_speed": jnp.max(jnp.linalg.norm(s.v, axis=-1))}
+                    return (s, nb), out
+                return jax.lax.scan(body, (state, nbrs), None, length=steps)
+
+            self._chunks[key] = jax.jit(run)
+        return self._chunks[key]
+
+    def run(self, steps: int, chunk: int = 1000, progress: bool = False, log=print) -> dict:
+        """Advance `steps` steps in chunks; returns per-step series (energy terms, contact counts,
+        maximum speed) as NumPy arrays."""
+        from tqdm import tqdm
+
+        series: dict[str, list] = {}
+        bar = tqdm(total=steps, unit="step", disable=not progress)
+        done = 0
+        with jax.enable_x64(self.dtype == jnp.float64):
+            while done < steps:
+                k = min(chunk, steps - done)
+                (state, nbrs), out = self._chunk_fn(k)(self.model, self.state, self.nbrs)
+                if self.nbrs is not None and bool(nbrs.did_buffer_overflow):
+                    log(f"neighbour list overflowed at step {int(self.state.step)}+: reallocating "
+                        f"and rerunning the chunk")
+                    self.nbrs = self._nbr_fn.allocate(self.state.x)
+                    continue
+                if self.model.pp_backend == "neural" and int(np.max(out["contacts_pp"])) > self.capacity:
+                    self.capacity = int(2 ** math.ceil(math.log2(1.5 * int(np.max(out["contacts_pp"])))))
+                    log(f"contact buffer overflowed: capacity {self.capacity}, rerunning the chunk")
+                    continue
+                self._check(state, out)
+                self.state, self.nbrs = state, nbrs
+                for key, val in out.items():
+                    series.setdefault(key, []).append(np.asarray(val))
+                done += k
+                bar.update(k)
+        bar.close()
+        return {k: np.concatenate(v) for k, v in series.items()}
+
+    def _check(self, state: State, out: dict) -> None:
+        ok = np.asarray(out["ok"])
+        fast = np.asarray(out["max_speed"]) > self.max_speed
+        if ok.all() and not fast.any():
+            return
+        first = int(np.argmax(~ok | fast))
+        at = int(self.state.step) + first + 1
+        v = np.asarray(state.v)
+        bad = np.where(~np.isfinite(v).all(1) | (np.linalg.norm(np.nan_to_num(v, nan=np.inf), axis=1)
+                                                  > self.max_speed))[0]
+        who = int(bad[0]) if len(bad) else -1
+        what = "NaN/inf in the state" if not ok.all() else f"speed above {self.max_speed} m/s"
+        raise SimulationError(
+            f"{what} at step {at} (particle {who}); likely causes: dt {float(self.model.dt):g} s "
+            f"against the estimated critical {critical_dt(self.model):.3g} s, a too stiff kn "
+            f"({float(self.model.kn):g}), or overlapping initial positions")
+
+
+def _nets_for(scene: Scene, nets):
+    """The nets for a scene of one mesh shape and size: given, or shipped ones by shape hash."""
+    from ..nets import ContactNets, available_pretrained, pretrained
+
+    shapes = {g.shape.hash for g in scene.groups if g.shape is not None}
+    if len(shapes) > 1 or any(g.shape is None for g in scene.groups):
+        raise ValueError("the neural backend takes one mesh shape per scene for now (nets per "
+                         "shape pair are not implemented): use one shape")
+    if len({g.d_eq for g in scene.groups}) > 1:
+        raise ValueError("pair nets are trained for equal sizes: use one d_eq per scene")
+    shape = scene.groups[0].shape
+    if nets is None:
+        found = [n for n in available_pretrained() if pretrained(n).shape_hash == shape.hash]
+        if not found:
+            raise ValueError(f"no nets for shape {shape.name} ({shape.hash}): pass nets= "
+                             "(train them with `jaxdem train`)")
+        nets = pretrained(found[0])
+    if not isinstance(nets, ContactNets):
+        raise ValueError("nets= must be a ContactNets bundle")
+    nets.check_shape(shape)
+    return nets
+
+
+def _replace(model: Model, **kw) -> Model:
+    from dataclasses import replace
+
+    return replace(model, **kw)

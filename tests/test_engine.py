@@ -1,0 +1,146 @@
+"""The DEM engine on analytic spheres and free bodies: conservation laws, equilibrium, safety."""
+
+import jax
+import numpy as np
+import pytest
+
+from jaxdem.engine.rigid import quat_to_matrix
+from jaxdem.engine.scene import Scene, Simulation, SimulationError, critical_dt
+from jaxdem.shapes import sand
+
+D = 0.01  # m
+M = 2650 * np.pi / 6 * D ** 3
+
+
+def energy(out):
+    return out["kinetic"] + out["elastic"] + out["potential"]
+
+
+def test_undamped_sphere_impact_conserves_energy_and_momentum():
+    sc = Scene(gravity=(0, 0, 0), kt=0.0, damping=0.0)
+    sc.add_spheres(D, [[0, 0, 0], [1.05 * D, 0.03 * D, 0]], velocities=[[0.5, 0, 0], [-0.5, 0, 0]])
+    sim = Simulation(sc, dt=1e-6)
+    out = sim.run(20_000, chunk=5000)
+    assert out["contacts_pp"].max() == 1 and out["contacts_pp"][-1] == 0  # impact, then apart
+    e = energy(out)
+    assert np.max(np.abs(e / e[0] - 1)) < 1e-4
+    v = np.asarray(sim.state.v)
+    np.testing.assert_allclose(v.sum(0), 0.0, atol=1e-15)  # Newton's third law, to round-off
+    np.testing.assert_allclose(np.linalg.norm(v, axis=1), 0.5, rtol=1e-4)  # elastic rebound
+    assert v[0, 0] < 0 < v[1, 0]
+
+
+def test_undamped_wall_impact_conserves_energy():
+    sc = Scene(gravity=(0, 0, 0), kt=0.0, damping=0.0)
+    sc.add_spheres(D, [[0, 0, 0.6 * D]], velocities=[[0.1, 0, -1.0]])
+    sc.add_wall((0, 0, 0), (0, 0, 1))
+    sim = Simulation(sc, dt=1e-6)
+    assert sim.model.pp_backend is None and sim.model.pb_backend == "sphere"  # only what is needed
+    out = sim.run(10_000, chunk=5000)
+    assert out["contacts_pb"].max() == 1 and out["contacts_pb"][-1] == 0
+    e = energy(out)
+    assert np.max(np.abs(e / e[0] - 1)) < 1e-4
+    np.testing.assert_allclose(np.asarray(sim.state.v)[0], [0.1, 0, 1.0], rtol=1e-4, atol=1e-6)
+
+
+def test_frictional_cloud_conserves_momentum_and_angular_momentum():
+    rng = np.random.default_rng(3)
+    grid = np.stack(np.meshgrid(*[np.arange(3)] * 3, indexing="ij"), -1).reshape(-1, 3) * 1.02 * D
+    sc = Scene(gravity=(0, 0, 0), kn=1e14, kt=1e5, mu=0.3, damping=0.0)
+    sc.add_spheres(D, grid, velocities=rng.normal(0, 0.3, (27, 3)), omegas=rng.normal(0, 50, (27, 3)))
+    sim = Simulation(sc, dt=2e-6)
+
+    def momenta(s):
+        m, x, v = np.asarray(sim.model.mass), np.asarray(s.x), np.asarray(s.v)
+        spin = np.einsum("nij,nj->ni", np.asarray(quat_to_matrix(s.q)), np.asarray(s.pi))
+        return (m[:, None] * v).sum(0), (np.cross(x, m[:, None] * v) + spin).sum(0)
+    p0, l0 = momenta(sim.state)
+    out = sim.run(3000, chunk=1000)
+    assert out["contacts_pp"].max() >= 5
+    p1, l1 = momenta(sim.state)
+    np.testing.assert_allclose(p1, p0, atol=1e-15)
+    np.testing.assert_allclose(l1, l0, atol=1e-17)
+    assert np.abs(np.asarray(sim.state.hist_f)).max() > 0  # friction acted
+
+
+def test_sphere_resting_on_a_plane_carries_its_weight():
+    sc = Scene(gravity=(0, 0, -9.81), damping=0.7)
+    sc.add_spheres(D, [[0, 0, 0.5 * D]])
+    sc.add_wall((0, 0, 0), (0, 0, 1))
+    sim = Simulation(sc, dt=1e-5)
+    sim.run(20_000, chunk=5000)
+    s = sim.state
+    assert abs(float(s.v[0, 2])) < 1e-6
+    np.testing.assert_allclose(float(s.wall_force[0, 2]), -M * 9.81, rtol=1e-3)  # kn V A = m g
+    # the overlap that carries it: kn V A = m g for the cap at depth delta
+    delta = 0.5 * D - float(s.x[0, 2])
+    r = 0.5 * D
+    vol, area = np.pi * delta ** 2 * (3 * r - delta) / 3, np.pi * delta * (2 * r - delta)
+    assert sc.kn * vol * area == pytest.approx(M * 9.81, rel=1e-3)
+
+
+def test_torque_free_grain_flips_about_its_intermediate_axis():
+    """One grain, no walls: neither pair nor wall code is traced; the free rotor is exact."""
+    g = sand(400)
+    sc = Scene(gravity=(0, 0, 0))
+    sc.add_particles(g, D, [[0, 0, 0]], omegas=[[0.5, 200.0, 0.5]])
+    sim = Simulation(sc, dt=1e-4)  # free rotor: 0.02 rad per step
+    assert sim.model.pp_backend is None and sim.model.pb_backend is None
+    pis = []
+    for _ in range(40):  # 4 s: the sand grain's near-equal moments make the flip slow (~1 s)
+        sim.run(1000, chunk=1000)
+        pis.append(np.asarray(sim.state.pi[0]))
+    pis = np.array(pis)
+    out = sim.run(10, chunk=10)
+    assert np.any(np.diff(np.sign(pis[:, 1])) != 0)  # the intermediate-axis spin reversed
+    e = out["kinetic"]
+    lw = np.asarray(quat_to_matrix(sim.state.q[0])) @ np.asarray(sim.state.pi[0])
+    l0 = np.asarray(sim.model.inertia[0]) * np.array([0.5, 200.0, 0.5])  # initial q = identity
+    np.testing.assert_allclose(lw, l0, rtol=1e-9)
+    e0 = 0.5 * np.sum(np.asarray(sim.model.inertia[0]) * np.array([0.5, 200.0, 0.5]) ** 2)
+    assert e[-1] == pytest.approx(e0, rel=1e-6)
+
+
+def test_nan_and_runaway_stop_with_a_named_error():
+    sc = Scene(gravity=(0, 0, 0), kn=1e20, damping=0.0)
+    sc.add_spheres(D, [[0, 0, 0], [0.8 * D, 0, 0]])  # deep initial overlap, very stiff
+    with pytest.warns(UserWarning, match="exceeds the estimated critical step"):
+        sim = Simulation(sc, dt=1e-5)
+    with pytest.raises(SimulationError, match=r"at step \d+ \(particle \d\).*critical"):
+        sim.run(1000, chunk=100)
+
+
+def test_critical_step_estimate_scales_with_stiffness():
+    sc = Scene()
+    sc.add_spheres(D, [[0, 0, 0]])
+    a = critical_dt(Simulation(sc, dt=1e-6).model)
+    sc.kn = 4e14
+    b = critical_dt(Simulation(sc, dt=1e-6).model)
+    assert a / b == pytest.approx(2.0)
+
+
+def test_neighbour_overflow_is_reallocated_and_rerun():
+    """Spheres falling into a heap gain neighbours: the list overflows, is reallocated and the
+    chunk rerun; the result equals a run that never overflowed."""
+    x = np.stack(np.meshgrid(np.arange(4), np.arange(4), np.arange(4), indexing="ij"), -1)
+    x = x.reshape(-1, 3) * 1.6 * D + [0, 0, 0.6 * D]
+
+    def build():
+        sc = Scene(damping=0.3)
+        sc.add_spheres(D, x)
+        sc.add_box((-D, -D, 0), (6 * D, 6 * D, 20 * D))
+        return Simulation(sc, dt=2e-5)
+    logs = []
+    sim = build()
+    sim.run(3000, chunk=1000, log=logs.append)
+    assert any("overflowed" in m for m in logs)
+    ref = build()
+    ref.nbrs = ref._nbr_fn.allocate(ref.state.x, extra_capacity=4000)
+    ref.run(3000, chunk=1000, log=logs.append)
+    np.testing.assert_allclose(np.asarray(sim.state.x), np.asarray(ref.state.x), atol=1e-12)
+
+
+@pytest.fixture(autouse=True)
+def x64():
+    with jax.enable_x64(True):
+        yield
