@@ -132,6 +132,8 @@ def test_neighbour_overflow_is_reallocated_and_rerun():
         return Simulation(sc, dt=2e-5)
     logs = []
     sim = build()
+    sim.nbrs = sim._nbr_fn.allocate(sim.state.x)  # no spare capacity: apart, there are no pairs
+    assert sim.nbrs.idx.shape[1] == 0
     sim.run(3000, chunk=1000, log=logs.append)
     assert any("overflowed" in m for m in logs)
     ref = build()
@@ -144,3 +146,24 @@ def test_neighbour_overflow_is_reallocated_and_rerun():
 def x64():
     with jax.enable_x64(True):
         yield
+
+
+def test_restart_equals_the_uninterrupted_run(tmp_path):
+    def build():
+        sc = Scene(damping=0.2)
+        sc.add_spheres(D, [[0, 0, 0.6 * D], [0.4 * D, 0.1 * D, 1.8 * D], [-0.3 * D, 0, 3.0 * D]],
+                       velocities=[0.05, 0.0, 0.0])
+        sc.add_wall((0, 0, 0), (0, 0, 1))
+        return Simulation(sc, dt=2e-5)
+    full = build()
+    full.run(4000, chunk=1000)
+    part = build()
+    part.run(2000, chunk=1000)
+    part.save(tmp_path / "ck")
+    again = build()
+    again.restore(tmp_path / "ck")
+    assert int(again.state.step) == 2000
+    again.run(2000, chunk=1000)
+    for a, b in zip(jax.tree.leaves(full.state), jax.tree.leaves(again.state)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert np.abs(np.asarray(full.state.hist_w)).max() > 0  # friction history went through too

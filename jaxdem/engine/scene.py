@@ -201,7 +201,7 @@ class Simulation:
         fn = partition.neighbor_list(disp, jnp.ones(3), cutoff, dr_threshold=self.skin,
                                      capacity_multiplier=1.5, disable_cell_list=True,
                                      format=partition.NeighborListFormat.OrderedSparse)
-        return fn, fn.allocate(self.state.x)
+        return fn, fn.allocate(self.state.x, extra_capacity=self.model.n)
 
     def _evaluate(self, state: State) -> State:
         from .step import evaluate
@@ -237,15 +237,19 @@ class Simulation:
 
         series: dict[str, list] = {}
         bar = tqdm(total=steps, unit="step", disable=not progress)
-        done = 0
+        done = reruns = 0
         with jax.enable_x64(self.dtype == jnp.float64):
             while done < steps:
                 k = min(chunk, steps - done)
                 (state, nbrs), out = self._chunk_fn(k)(self.model, self.state, self.nbrs)
                 if self.nbrs is not None and bool(nbrs.did_buffer_overflow):
-                    log(f"neighbour list overflowed at step {int(self.state.step)}+: reallocating "
-                        f"and rerunning the chunk")
-                    self.nbrs = self._nbr_fn.allocate(self.state.x)
+                    cap = int(self.nbrs.idx.shape[1])
+                    reruns += 1
+                    if reruns > 20:
+                        raise SimulationError(f"the neighbour list still overflows at capacity {cap}")
+                    log(f"neighbour list overflowed in the chunk from step {int(self.state.step)}: "
+                        f"capacity {cap} -> {2 * cap + self.model.n}, rerunning the chunk")
+                    self.nbrs = self._nbr_fn.allocate(self.state.x, extra_capacity=cap + self.model.n)
                     continue
                 if self.model.pp_backend == "neural" and int(np.max(out["contacts_pp"])) > self.capacity:
                     self.capacity = int(2 ** math.ceil(math.log2(1.5 * int(np.max(out["contacts_pp"])))))
@@ -259,6 +263,45 @@ class Simulation:
                 bar.update(k)
         bar.close()
         return {k: np.concatenate(v) for k, v in series.items()}
+
+    # ---- checkpoints --------------------------------------------------------------------------
+    def save(self, path) -> None:
+        """Write the full State and the buffer capacities (orbax, atomic); `restore` resumes."""
+        import json
+        import os
+        from pathlib import Path
+
+        import orbax.checkpoint as ocp
+
+        path = Path(path).resolve()
+        path.mkdir(parents=True, exist_ok=True)
+        io = ocp.StandardCheckpointer()
+        io.save(path / "state", self.state, force=True)
+        io.wait_until_finished()
+        meta = {"contact_capacity": self.capacity, "n": self.model.n, "dt": float(self.model.dt),
+                "neighbour_capacity": None if self.nbrs is None else int(self.nbrs.idx.shape[1])}
+        tmp = path / ".sim.json.tmp"
+        tmp.write_text(json.dumps(meta))
+        os.replace(tmp, path / "sim.json")
+
+    def restore(self, path) -> None:
+        """Load a State saved by `save` from a Simulation of the same scene."""
+        import json
+        from pathlib import Path
+
+        import orbax.checkpoint as ocp
+
+        path = Path(path).resolve()
+        meta = json.loads((path / "sim.json").read_text())
+        if meta["n"] != self.model.n:
+            raise ValueError(f"{path} holds {meta['n']} particles, this scene {self.model.n}: "
+                             "restore into a Simulation of the same scene")
+        with jax.enable_x64(self.dtype == jnp.float64):
+            self.state = ocp.StandardCheckpointer().restore(path / "state", self.state)
+            self.capacity = meta["contact_capacity"]
+            if self.nbrs is not None:
+                extra = max(0, meta["neighbour_capacity"] - int(self._nbr_fn.allocate(self.state.x).idx.shape[1]))
+                self.nbrs = self._nbr_fn.allocate(self.state.x, extra_capacity=extra)
 
     def _check(self, state: State, out: dict) -> None:
         ok = np.asarray(out["ok"])
