@@ -167,3 +167,90 @@ def test_restart_equals_the_uninterrupted_run(tmp_path):
     for a, b in zip(jax.tree.leaves(full.state), jax.tree.leaves(again.state)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert np.abs(np.asarray(full.state.hist_w)).max() > 0  # friction history went through too
+
+
+@pytest.fixture(scope="module")
+def settled_grain():
+    """A sand grain (shipped neural nets) settled on a plane under gravity, with damping."""
+    with jax.enable_x64(True):
+        sc = Scene(damping=0.7, kt=1e9)
+        sc.add_particles(sand(400), D, [[0, 0, 0.43 * D]])
+        sc.add_wall((0, 0, 0), (0, 0, 1))
+        sim = Simulation(sc, dt=1e-5)
+        assert sim.model.pb_backend == "neural" and sim.model.pp_backend is None
+        sim.run(30_000, chunk=10_000)
+        return sim
+
+
+def test_neural_grain_resting_on_a_plane_carries_its_weight(settled_grain):
+    s, m = settled_grain.state, float(settled_grain.model.mass[0])
+    assert np.linalg.norm(np.asarray(s.v[0])) < 1e-4
+    np.testing.assert_allclose(-float(s.wall_force[0, 2]), m * 9.81, rtol=1e-2)  # kn V A = m g
+
+
+@pytest.mark.parametrize("deg,slides", [(10, False), (25, True)])
+def test_grain_on_an_incline_sticks_below_the_friction_angle(settled_grain, deg, slides):
+    """mu = 0.3 (friction angle 16.7 deg): at 10 deg the grain holds, at 25 deg it slides with
+    the Coulomb acceleration g (sin - mu cos). A stiff kt (1e9 N/m^3) keeps the stick spring's
+    creep small; the paper's 1e5 N/m^3 gives kt A ~ 0.1 N/m for a 1 cm grain."""
+    th = np.radians(deg)
+    sc = Scene(damping=0.0, kt=1e9, mu=0.3, gravity=(9.81 * np.sin(th), 0, -9.81 * np.cos(th)))
+    sc.add_particles(sand(400), D, np.asarray(settled_grain.state.x), np.asarray(settled_grain.state.q))
+    sc.add_wall((0, 0, 0), (0, 0, 1))
+    sim = Simulation(sc, dt=1e-5)
+    sim.state = settled_grain.state
+    sim.run(20_000, chunk=10_000)  # 0.2 s
+    vx = float(sim.state.v[0, 0])
+    if slides:
+        assert vx == pytest.approx(9.81 * (np.sin(th) - 0.3 * np.cos(th)) * 0.2, rel=0.03)
+    else:
+        assert abs(float(sim.state.x[0, 0] - settled_grain.state.x[0, 0])) < 1e-2 * D
+
+
+def test_neural_and_exact_agree_on_a_two_grain_collision():
+    """Two sand grains, frictionless and undamped: both backends conserve momentum to
+    round-off; exact conserves energy to 1e-4, neural within 2 %; the rebounds agree."""
+    res = {}
+    for backend in ("exact", "neural"):
+        sc = Scene(gravity=(0, 0, 0), damping=0.0, kt=0.0)
+        sc.add_particles(sand(400), D, [[0, 0, 0], [1.1 * D, 0.1 * D, 0]],
+                         velocities=[[0.2, 0, 0], [-0.2, 0, 0]])
+        sim = Simulation(sc, dt=1e-5, backend=backend)
+        assert sim.model.pp_backend == backend
+        out = sim.run(3000, chunk=1000)
+        assert out["contacts_pp"].max() == 1 and out["contacts_pp"][-1] == 0
+        v = np.asarray(sim.state.v)
+        np.testing.assert_allclose(v.sum(0), 0.0, atol=1e-15)
+        e = out["kinetic"] + out["elastic"]
+        assert abs(e[-1] / e[0] - 1) < (1e-4 if backend == "exact" else 2e-2)
+        res[backend] = v[1]
+    a, b = res["exact"], res["neural"]
+    assert np.dot(a, b) / np.linalg.norm(a) / np.linalg.norm(b) > 0.97
+    assert np.linalg.norm(b) == pytest.approx(np.linalg.norm(a), rel=0.1)
+
+
+def test_step_vmaps_over_a_batch_of_scenes():
+    """One compiled step over a batch of states (same model): equals stepping each alone."""
+    from jaxdem.engine.step import step
+
+    sims = []
+    for k in range(3):
+        sc = Scene(gravity=(0, 0, -9.81), damping=0.1)
+        sc.add_spheres(D, [[0, 0, 0.55 * D], [0.3 * D, 0, 1.7 * D]], velocities=[0.02 * k, 0, -0.1])
+        sc.add_wall((0, 0, 0), (0, 0, 1))
+        sims.append(Simulation(sc, dt=2e-5))
+    model, fn = sims[0].model, sims[0]._nbr_fn
+    for s in sims:  # one neighbour function (and capacity) for the whole batch
+        s.nbrs = fn.allocate(s.state.x, extra_capacity=2)
+    stack = lambda *a: jax.numpy.stack(a)  # noqa: E731
+    states = jax.tree.map(stack, *[s.state for s in sims])
+    nbrs = jax.tree.map(stack, *[s.nbrs for s in sims])
+    batched = jax.jit(jax.vmap(lambda s, nb: step(model, s, nb), in_axes=(0, 0)))
+    single = jax.jit(lambda s, nb: step(model, s, nb))
+    for _ in range(300):
+        states, nbrs = batched(states, nbrs)
+        for s in sims:
+            s.state, s.nbrs = single(s.state, s.nbrs)
+    for k, s in enumerate(sims):
+        np.testing.assert_allclose(np.asarray(states.x[k]), np.asarray(s.state.x), rtol=0, atol=1e-15)
+    assert float(states.x[2, 0, 0]) > float(states.x[0, 0, 0])  # the scenes differ

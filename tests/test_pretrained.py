@@ -16,8 +16,8 @@ from jaxdem.shapes import bolt, sand, sphere
 SHAPES = {"sphere": lambda: sphere(400), "sand": lambda: sand(400, seed=0), "bolt": lambda: bolt(1000)}
 # Bounds on 2,000 fresh pp / 1,000 pb samples: the full-size test set's metrics (docs/BENCHMARKS.md)
 # minus a few standard errors of a sample this small.
-FLOORS = {"sphere": {"pp": (99.0, 1.0e-2), "pb": (99.3, 5e-3)},
-          "sand": {"pp": (98.0, 1.2e-2), "pb": (99.3, 5e-3)},
+FLOORS = {"sphere": {"pp": (99.0, 3e-3), "pb": (99.2, 1.5e-3)},
+          "sand": {"pp": (98.4, 1.0e-2), "pb": (99.5, 1.5e-3)},
           "bolt": {"pp": (95.5, 3.0e-2), "pb": (99.0, 8e-3)}}
 
 

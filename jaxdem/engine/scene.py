@@ -129,14 +129,15 @@ class SimulationError(RuntimeError):
 class Simulation:
     """Model, State and neighbour list of a scene, and a chunked, jitted runner."""
 
-    def __init__(self, scene: Scene, dt: float, nets=None, skin: float | None = None,
-                 contact_capacity: int | None = None, max_speed: float = 100.0,
-                 dtype=jnp.float64):
+    def __init__(self, scene: Scene, dt: float, backend: str = "auto", nets=None,
+                 skin: float | None = None, contact_capacity: int | None = None,
+                 max_speed: float = 100.0, workers: int = 2, dtype=jnp.float64):
+        """backend: "auto" (spheres: sphere; meshes: neural), "neural" or "exact" (meshes)."""
         if not scene.groups:
             raise ValueError("the scene has no particles: add_spheres or add_particles first")
         self.scene, self.max_speed, self.dtype = scene, max_speed, dtype
         with jax.enable_x64(dtype == jnp.float64):
-            self.model, self.state = self._build(scene, float(dt), nets)
+            self.model, self.state = self._build(scene, float(dt), backend, nets, workers)
             d = float(np.max(np.asarray(self.model.d_eq)))
             self.skin = 0.1 * d if skin is None else float(skin)
             self.model = _replace(self.model, skin=self.skin)
@@ -151,7 +152,7 @@ class Simulation:
         self._chunks: dict = {}
 
     # ---- construction -------------------------------------------------------------------
-    def _build(self, scene: Scene, dt: float, nets) -> tuple[Model, State]:
+    def _build(self, scene: Scene, dt: float, backend: str, nets, workers: int) -> tuple[Model, State]:
         props = [_masses(g) for g in scene.groups]
         count = [len(g.x) for g in scene.groups]
         rep = lambda vals: np.repeat(np.asarray(vals), count, axis=0)  # noqa: E731
@@ -160,8 +161,17 @@ class Simulation:
         n = int(sum(count))
         need_pp, need_pb = n >= 2, bool(scene.walls)  # model only what the scene requires
         pp = pb = pp_params = pb_params = pp_static = pb_static = None
+        if backend not in ("auto", "neural", "exact"):
+            raise ValueError(f"unknown backend {backend!r}: use auto, neural or exact")
         if all(g.shape is None for g in scene.groups):
+            if backend != "auto":
+                raise ValueError("a scene of spheres uses the analytic sphere backend: backend='auto'")
             pp, pb = ("sphere" if need_pp else None), ("sphere" if need_pb else None)
+        elif backend == "exact":
+            _nets_for(scene, None, need_nets=False)
+            shape = scene.groups[0].shape
+            pp, pb = ("exact" if need_pp else None), ("exact" if need_pb else None)
+            pp_static = pb_static = (shape, int(workers))
         elif need_pp or need_pb:
             from flax import nnx
 
@@ -321,7 +331,7 @@ class Simulation:
             f"({float(self.model.kn):g}), or overlapping initial positions")
 
 
-def _nets_for(scene: Scene, nets):
+def _nets_for(scene: Scene, nets, need_nets: bool = True):
     """The nets for a scene of one mesh shape and size: given, or shipped ones by shape hash."""
     from ..nets import ContactNets, available_pretrained, pretrained
 
@@ -332,6 +342,8 @@ def _nets_for(scene: Scene, nets):
     if len({g.d_eq for g in scene.groups}) > 1:
         raise ValueError("pair nets are trained for equal sizes: use one d_eq per scene")
     shape = scene.groups[0].shape
+    if not need_nets:
+        return None
     if nets is None:
         found = [n for n in available_pretrained() if pretrained(n).shape_hash == shape.hash]
         if not found:

@@ -16,7 +16,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ..contact import neural, sphere
+from ..contact import exact, neural, sphere
 from .model import Model, State
 from .rigid import angular_velocity, cundall_damping, free_rotation, to_body
 
@@ -73,6 +73,9 @@ def pair_forces(model: Model, state: State, idx: Array, omega: Array, capacity: 
     elif model.pp_backend == "neural":
         g, count = neural.pair_geometry(model.pp_static, model.pp_params, xi, state.q[i], xj,
                                         state.q[j], model.d_eq[i], cand, capacity)
+    elif model.pp_backend == "exact":
+        g, count = exact.pair_geometry(*model.pp_static, xi, state.q[i], xj, state.q[j],
+                                       model.d_eq[i], cand)
     else:
         raise ValueError(f"unknown particle-particle backend {model.pp_backend!r}")
     live = g["flag"]
@@ -100,6 +103,8 @@ def wall_forces(model: Model, state: State, omega: Array):
     elif model.pb_backend == "neural":
         g = neural.plane_geometry(model.pb_static, model.pb_params, x, state.q[:, None, :],
                                   model.d_eq[:, None], wx, wn)
+    elif model.pb_backend == "exact":
+        g = exact.plane_geometry(*model.pb_static, x, state.q[:, None, :], model.d_eq[:, None], wx, wn)
     else:
         raise ValueError(f"unknown particle-wall backend {model.pb_backend!r}")
     live = g["flag"]
