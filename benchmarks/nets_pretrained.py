@@ -32,6 +32,8 @@ PAPER = {"sphere": {"pp": (99.25, 3.10e-3), "pb": (99.73, 2.41e-3)},
 TARGET = {("sand", "pp"): (99.0, 5e-3), ("sand", "pb"): (99.8, 1.5e-3),
           ("sphere", "pp"): (99.7, None), ("bolt", "pp"): (97.5, 1.5e-2)}
 NAMES = ("sphere", "sand", "bolt")
+ORDER = ["data_pp_s1", "data_pb_s1", "data_pp_t1001", "data_pb_t1001", "guide", "data_pp_guided",
+         "train_pp", "train_pb", "evaluate"]
 
 
 def evaluate(name: str) -> tuple[str, dict]:
@@ -46,9 +48,11 @@ def verdict(name: str, kind: str, acc: float, mae: float) -> str:
     t = TARGET.get((name, kind))
     if t is None:
         return "—"
-    ok = acc >= t[0] and (t[1] is None or mae <= t[1])
-    want = f"≥ {t[0]} %" + (f", ≤ {t[1]:.1e}" if t[1] else "")
-    return f"{want}: {'met' if ok else '**missed**'}"
+    mark = lambda ok: "met" if ok else "**missed**"  # noqa: E731
+    out = f"accuracy ≥ {t[0]} %: {mark(acc >= t[0])}"
+    if t[1] is not None:
+        out += f"; MAE ≤ {t[1]:.1e}: {mark(mae <= t[1])}"
+    return out
 
 
 def render(results: dict) -> str:
@@ -87,11 +91,14 @@ def render(results: dict) -> str:
                      f"{tr['pp']['config']['cls']['depth']} classifier, "
                      f"{tr['pp']['config']['reg']['width']}x{tr['pp']['config']['reg']['depth']} "
                      f"regressor, {tr['pp']['epochs_run']} epochs on {tr['pp']['data']['samples']:,} "
-                     f"samples; pb {tr['pb']['config']['reg']['width']}x"
+                     f"samples; pb {tr['pb']['config']['cls']['width']}x"
+                     f"{tr['pb']['config']['cls']['depth']} classifier, "
+                     f"{tr['pb']['config']['reg']['width']}x"
                      f"{tr['pb']['config']['reg']['depth']} regressor, {tr['pb']['epochs_run']} epochs "
                      f"on {tr['pb']['data']['samples']:,} samples)")
         lines.append("")
-        for step, s in meta["recipe"]["steps"].items():
+        steps = meta["recipe"]["steps"]
+        for step, s in sorted(steps.items(), key=lambda kv: ORDER.index(kv[0])):
             lines.append(f"- {step}: `{s['command']}` — {s['seconds']:.0f} s")
         lines.append(f"- check: `{results[name]['command']}`")
         lines.append("")

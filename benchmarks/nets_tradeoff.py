@@ -103,12 +103,12 @@ def pareto(rows: list[dict]) -> list[dict]:
 
 
 def recommend(rows: list[dict]) -> dict[str, dict]:
-    """fast: quickest on the front within 2x the best MAE; accurate: lowest MAE; balanced: the
-    front point with the lowest MAE x time product."""
+    """fast / balanced: the quickest front points within 2x / 1.25x the best MAE; accurate: the
+    lowest MAE."""
     front = sorted(pareto(rows), key=lambda r: r["infer_f32_ms"])
     best = min(r["mae_f32"] for r in rows)
     return {"fast": next(r for r in front if r["mae_f32"] <= 2 * best),
-            "balanced": min(front, key=lambda r: r["mae_f32"] * r["infer_f32_ms"]),
+            "balanced": next(r for r in front if r["mae_f32"] <= 1.25 * best),
             "accurate": min(rows, key=lambda r: r["mae_f32"])}
 
 
@@ -134,7 +134,7 @@ def plot(rows: list[dict], path: Path) -> Path:
 def render(rows: list[dict], rec: dict, meta: dict, png: str) -> str:
     lines = [MARK_BEGIN, "## Contact-net speed vs accuracy (Stage 2)", "",
              f"Command: `{meta['cmd']}`  ", f"Machine: {machine()}  ", f"Date: {meta['date']}", "",
-             f"Sand pp regressor (Table-1 inputs as in `jaxdem.nets`), trained alone on the "
+             f"Sand pp regressor (the features of `jaxdem.nets.features`), trained alone on the "
              f"{meta['train_contacts']} contacts of the first {meta['train_samples']} samples of "
              f"`{meta['train']}` for {meta['epochs']} epochs (batch 512, Adam 2e-3 cosine to 2e-5, "
              f"float32), measured on the {meta['test_contacts']} contacts of the fresh-seed set "
@@ -153,7 +153,7 @@ def render(rows: list[dict], rec: dict, meta: dict, png: str) -> str:
     lines += ["", "`*` marks the Pareto front (float32 time vs MAE).", "", f"![speed vs accuracy]({png})", "",
               "Recommended regressor per use:", ""]
     why = {"fast": "quickest point on the front within 2x the best MAE",
-           "balanced": "front point with the smallest MAE x time",
+           "balanced": "quickest point on the front within 1.25x the best MAE",
            "accurate": "lowest MAE"}
     for use, r in rec.items():
         lines.append(f"- **{use}**: width {r['width']}, depth {r['depth']} — MAE {r['mae_f32']:.2e}, "

@@ -18,7 +18,7 @@ SHAPES = {"sphere": lambda: sphere(400), "sand": lambda: sand(400, seed=0), "bol
 # minus a few standard errors of a sample this small.
 FLOORS = {"sphere": {"pp": (99.0, 3e-3), "pb": (99.2, 1.5e-3)},
           "sand": {"pp": (98.4, 1.0e-2), "pb": (99.5, 1.5e-3)},
-          "bolt": {"pp": (95.5, 3.0e-2), "pb": (99.0, 8e-3)}}
+          "bolt": {"pp": (98.0, 2.5e-2), "pb": (99.5, 2e-3)}}
 
 
 def test_all_shipped_and_small():
