@@ -102,6 +102,14 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--data", required=True, nargs="+", help="dataset directories (pp and/or pb)")
     e.add_argument("--plots", default=None, help="directory for predicted-vs-exact PNGs")
     e.add_argument("--json", action="store_true")
+    r = sub.add_parser("run", help="run a ready-made scene")
+    r.add_argument("scene", choices=["drop"], help="drop: a few sand grains dropped on a plane")
+    r.add_argument("--backend", choices=["neural", "exact"], default="neural")
+    r.add_argument("--out", required=True, help="directory for metrics.json")
+    r.add_argument("--n", type=_positive("--n"), default=4)
+    r.add_argument("--steps", type=_positive("--steps"), default=20_000)
+    r.add_argument("--dt", type=float, default=1e-5)
+    r.add_argument("--seed", type=int, default=0)
     return parser
 
 
@@ -200,7 +208,17 @@ def cmd_dataset(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS = {"dataset": cmd_dataset, "train": cmd_train, "evaluate": cmd_evaluate}
+def cmd_run(args: argparse.Namespace) -> int:
+    from .scenes.drop import drop
+
+    m = drop(args.backend, args.out, n=args.n, steps=args.steps, dt=args.dt, seed=args.seed)
+    print(f"drop ({m['backend']}, {m['n']} grains, {m['steps']} steps): {m['seconds']:.1f} s, "
+          f"Cundall number {m['cundall']:.3g}; at the end wall force / weight "
+          f"{m['wall_force_over_weight']:.3f}, max speed {m['max_speed']:.2e} m/s -> {args.out}/metrics.json")
+    return 0
+
+
+COMMANDS = {"dataset": cmd_dataset, "train": cmd_train, "evaluate": cmd_evaluate, "run": cmd_run}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

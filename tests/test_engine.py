@@ -254,3 +254,18 @@ def test_step_vmaps_over_a_batch_of_scenes():
     for k, s in enumerate(sims):
         np.testing.assert_allclose(np.asarray(states.x[k]), np.asarray(s.state.x), rtol=0, atol=1e-15)
     assert float(states.x[2, 0, 0]) > float(states.x[0, 0, 0])  # the scenes differ
+
+
+@pytest.mark.parametrize("backend,steps", [("neural", 12_000), ("exact", 12_000)])
+def test_cli_drop_writes_metrics(backend, steps, tmp_path):
+    """`jaxdem run drop`: two grains fall 3-8 mm onto the plane and land (0.12 s)."""
+    import json
+
+    from jaxdem.cli import main
+
+    assert main(["run", "drop", "--backend", backend, "--n", "2", "--steps", str(steps),
+                 "--out", str(tmp_path)]) == 0
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["backend"] == backend and m["n"] == 2 and m["steps"] == steps
+    assert m["contacts_pb"] >= 2 and m["seconds"] > 0 and m["cundall"] > 0
+    assert 0.35 * D < min(m["z"]) and max(m["z"]) < 0.7 * D  # on the plane, not through it

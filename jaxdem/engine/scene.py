@@ -211,7 +211,7 @@ class Simulation:
         fn = partition.neighbor_list(disp, jnp.ones(3), cutoff, dr_threshold=self.skin,
                                      capacity_multiplier=1.5, disable_cell_list=True,
                                      format=partition.NeighborListFormat.OrderedSparse)
-        return fn, fn.allocate(self.state.x, extra_capacity=self.model.n)
+        return fn, _allocate(fn, self.state.x, self.model.n)
 
     def _evaluate(self, state: State) -> State:
         from .step import evaluate
@@ -259,7 +259,7 @@ class Simulation:
                         raise SimulationError(f"the neighbour list still overflows at capacity {cap}")
                     log(f"neighbour list overflowed in the chunk from step {int(self.state.step)}: "
                         f"capacity {cap} -> {2 * cap + self.model.n}, rerunning the chunk")
-                    self.nbrs = self._nbr_fn.allocate(self.state.x, extra_capacity=cap + self.model.n)
+                    self.nbrs = _allocate(self._nbr_fn, self.state.x, cap + self.model.n)
                     continue
                 if self.model.pp_backend == "neural" and int(np.max(out["contacts_pp"])) > self.capacity:
                     self.capacity = int(2 ** math.ceil(math.log2(1.5 * int(np.max(out["contacts_pp"])))))
@@ -310,8 +310,8 @@ class Simulation:
             self.state = ocp.StandardCheckpointer().restore(path / "state", self.state)
             self.capacity = meta["contact_capacity"]
             if self.nbrs is not None:
-                extra = max(0, meta["neighbour_capacity"] - int(self._nbr_fn.allocate(self.state.x).idx.shape[1]))
-                self.nbrs = self._nbr_fn.allocate(self.state.x, extra_capacity=extra)
+                base = int(_allocate(self._nbr_fn, self.state.x, 0).idx.shape[1])
+                self.nbrs = _allocate(self._nbr_fn, self.state.x, max(0, meta["neighbour_capacity"] - base))
 
     def _check(self, state: State, out: dict) -> None:
         ok = np.asarray(out["ok"])
@@ -329,6 +329,13 @@ class Simulation:
             f"{what} at step {at} (particle {who}); likely causes: dt {float(self.model.dt):g} s "
             f"against the estimated critical {critical_dt(self.model):.3g} s, a too stiff kn "
             f"({float(self.model.kn):g}), or overlapping initial positions")
+
+
+def _allocate(fn, x, extra: int):
+    """jax-md allocation; its int64 -> int32 scatter under x64 warns upstream, harmlessly."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="scatter inputs have incompatible types")
+        return fn.allocate(x, extra_capacity=extra)
 
 
 def _nets_for(scene: Scene, nets, need_nets: bool = True):

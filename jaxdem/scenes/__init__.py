@@ -1,0 +1,1 @@
+"""Small ready-made scenes (the paper's full experiments live in `scenarios/`)."""
