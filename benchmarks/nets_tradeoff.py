@@ -68,16 +68,16 @@ def time_inference(net, feats: np.ndarray, dtype, repeats: int) -> float:
 def retime(rows: list[dict], feats: np.ndarray, rounds: int, table: np.ndarray) -> None:
     """Re-measure inference of every row, interleaved over `rounds` so all see the same load.
     Inference cost depends on the architecture only, so freshly initialised nets are timed."""
-    times = {(r["width"], r["depth"], dt): [] for r in rows for dt in ("f32", "f64")}
+    times = {(r["width"], r["depth"], k): [] for r in rows for k in ("f32", "f64")}
     for _ in range(rounds):
         for r in rows:
             net = ContactNet("pp", NetConfig(8, 1), NetConfig(r["width"], r["depth"]), nnx.Rngs(0),
                              table)
-            for dt, dtype in (("f32", jnp.float32), ("f64", jnp.float64)):
-                times[(r["width"], r["depth"], dt)].append(time_inference(net, feats, dtype, 3))
+            for k, dtype in (("f32", jnp.float32), ("f64", jnp.float64)):
+                times[(r["width"], r["depth"], k)].append(time_inference(net, feats, dtype, 3))
     for r in rows:
-        for dt in ("f32", "f64"):
-            r[f"infer_{dt}_ms"] = 1e3 * statistics.median(times[(r["width"], r["depth"], dt)])
+        for k in ("f32", "f64"):
+            r[f"infer_{k}_ms"] = 1e3 * statistics.median(times[(r["width"], r["depth"], k)])
 
 
 def run_one(width: int, depth: int, tr: Dataset, te: Dataset, feats: np.ndarray, epochs: int,

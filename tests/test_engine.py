@@ -4,7 +4,7 @@ import jax
 import numpy as np
 import pytest
 
-from jaxdem.engine.rigid import quat_to_matrix
+from jaxdem.quaternions import quat_to_matrix
 from jaxdem.engine.scene import Scene, Simulation, SimulationError, critical_dt
 from jaxdem.shapes import sand
 

@@ -5,7 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxdem.engine.rigid import free_rotation, kinetic_energy, quat_to_matrix, to_world
+from jaxdem.engine.rigid import free_rotation, kinetic_energy, to_world
+from jaxdem.quaternions import quat_to_matrix
 
 INERTIA = (1.0, 2.0, 3.0)
 

@@ -1,1 +1,1 @@
-"""Contact backends (Stage 3, in progress): analytic spheres so far."""
+"""Contact backends: analytic spheres, neural nets in world coordinates, exact manifold3d."""

@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..engine.rigid import quat_conj, quat_mul, quat_to_matrix
+from ..quaternions import quat_conj, quat_mul, quat_to_matrix
 from ..geometry import exact_pair_contacts
 from ..shapes import Shape
 

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 from flax import nnx
 
-from ..engine.rigid import quat_conj, quat_mul, quat_to_matrix
+from ..quaternions import quat_conj, quat_mul, quat_to_matrix
 
 Array = jax.Array
 

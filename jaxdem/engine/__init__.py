@@ -1,1 +1,2 @@
-"""The DEM engine (Stage 3, in progress): rigid-body integration so far."""
+"""The DEM engine (Stage 3, in progress): Model/State, rigid-body integration, the step,
+Scene and Simulation."""

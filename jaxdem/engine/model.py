@@ -53,7 +53,6 @@ class Model:
     pp_static: Any = None  # hashable backend constants (e.g. the nets' graph definition)
     pb_static: Any = None
     history_slots: int = 12  # tangential springs kept per particle (partners j > i)
-    skin: float = 0.0
 
     @property
     def n(self) -> int:

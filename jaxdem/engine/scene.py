@@ -140,7 +140,6 @@ class Simulation:
             self.model, self.state = self._build(scene, float(dt), backend, nets, workers)
             d = float(np.max(np.asarray(self.model.d_eq)))
             self.skin = 0.1 * d if skin is None else float(skin)
-            self.model = _replace(self.model, skin=self.skin)
             self.capacity = contact_capacity or max(64, 8 * self.model.n)
             self._nbr_fn, self.nbrs = self._neighbours()
             self.state = self._evaluate(self.state)
@@ -361,9 +360,3 @@ def _nets_for(scene: Scene, nets, need_nets: bool = True):
         raise ValueError("nets= must be a ContactNets bundle")
     nets.check_shape(shape)
     return nets
-
-
-def _replace(model: Model, **kw) -> Model:
-    from dataclasses import replace
-
-    return replace(model, **kw)

@@ -21,20 +21,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..quaternions import quat_to_matrix
+
 TABLE_N = 48  # cells per cube-face edge: ~1.9 degrees, finer than a 400-vertex mesh's facets
 CHANNELS = ("rho", "h", "nx", "ny", "nz")
 N_FEATURES = {"pp": 22, "pb": 6}
 _OTHER = np.array([[1, 2], [0, 2], [0, 1]])  # the two in-face axes of each major axis
-
-
-def quat_to_matrix(q: jax.Array) -> jax.Array:
-    q = q / jnp.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return jnp.stack([
-        jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        jnp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)
 
 
 class MeshGeometry(NamedTuple):
@@ -144,7 +136,7 @@ def pair_features(rel_pos: jax.Array, rel_quat: jax.Array, table_a: jax.Array,
     rho_A, rho_B, h_A, h_B, radial gap, support gap (6), A's and B's crossing normals in A's
     frame (3 + 3). B has A's table when table_b is None."""
     table_b = table_a if table_b is None else table_b
-    r = quat_to_matrix(rel_quat)
+    r = quat_to_matrix(rel_quat / jnp.linalg.norm(rel_quat, axis=-1, keepdims=True))
     dist = jnp.linalg.norm(rel_pos, axis=-1, keepdims=True)
     u = rel_pos / jnp.maximum(dist, 1e-12)
     ub = -jnp.einsum("...ji,...j->...i", r, u)  # -R^T u: the centre line seen from B
