@@ -269,3 +269,19 @@ def test_cli_drop_writes_metrics(backend, steps, tmp_path):
     assert m["backend"] == backend and m["n"] == 2 and m["steps"] == steps
     assert m["contacts_pb"] >= 2 and m["seconds"] > 0 and m["cundall"] > 0
     assert 0.35 * D < min(m["z"]) and max(m["z"]) < 0.7 * D  # on the plane, not through it
+
+
+def test_contacts_beyond_the_nets_training_range_are_counted_and_reported():
+    """A soft, fast collision drives the grains' inner spheres into each other: every such
+    evaluation is counted and the run says so (the nets extrapolate there)."""
+    logs = []
+    sc = Scene(gravity=(0, 0, 0), kn=1e11, damping=0.0, kt=0.0)
+    sc.add_particles(sand(400), D, [[0, 0, 0], [1.0 * D, 0, 0]], velocities=[[2.0, 0, 0], [-2.0, 0, 0]])
+    sim = Simulation(sc, dt=1e-6)
+    out = sim.run(2000, chunk=1000, log=logs.append)
+    deep = out["out_of_range"]
+    assert deep.sum() > 0 and deep[:50].sum() == 0  # none before the grains got close
+    assert any("beyond the nets' training range" in m for m in logs)
+    gentle = Simulation(Scene(gravity=(0, 0, 0)).add_particles(
+        sand(400), D, [[0, 0, 0], [1.0 * D, 0, 0]], velocities=[[0.05, 0, 0], [-0.05, 0, 0]]), dt=1e-5)
+    assert gentle.run(2000, chunk=1000, log=logs.append)["out_of_range"].sum() == 0

@@ -28,7 +28,7 @@ def _pytree(data: tuple[str, ...]):
     return wrap
 
 
-@_pytree(data=("mass", "inertia", "d_eq", "r_bound", "kn", "kt", "mu", "damping", "gravity",
+@_pytree(data=("mass", "inertia", "d_eq", "r_bound", "r_trained", "kn", "kt", "mu", "damping", "gravity",
                "dt", "wall_normal", "pp_params", "pb_params"))
 @dataclass(frozen=True)
 class Model:
@@ -39,6 +39,7 @@ class Model:
     inertia: Array  # (N, 3) principal moments (the canonical frame's axes)
     d_eq: Array  # (N,)
     r_bound: Array  # (N,) bounding radius in metres
+    r_trained: Array  # (N,) 0.9 r_inner in metres: the nets' training range ends where these overlap
     kn: Array  # N/m^5: F = kn V A
     kt: Array  # N/m^3: dF_t = -kt A v_t dt
     mu: Array
@@ -93,7 +94,8 @@ def zeros_state(x: Array, q: Array, v: Array, omega_body: Array, inertia: Array,
     n, w = x.shape[0], wall_x.shape[0]
     z = jnp.zeros((n, 3), x.dtype)
     stats = {"contacts_pp": jnp.zeros((), jnp.int32), "contacts_pb": jnp.zeros((), jnp.int32),
-             "history_dropped": jnp.zeros((), jnp.int32), "elastic": jnp.zeros((), x.dtype)}
+             "history_dropped": jnp.zeros((), jnp.int32), "elastic": jnp.zeros((), x.dtype),
+             "out_of_range": jnp.zeros((), jnp.int32)}
     return State(x=x, q=q, v=v, pi=omega_body * inertia, force=z, torque=z,
                  hist_j=jnp.full((n, slots), -1, jnp.int32), hist_f=jnp.zeros((n, slots, 3), x.dtype),
                  hist_w=jnp.zeros((n, w, 3), x.dtype),

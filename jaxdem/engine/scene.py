@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..data.sampling import INNER_FRACTION
 from ..shapes import Shape
 from .model import Model, State, zeros_state
 from .rigid import kinetic_energy
@@ -102,13 +103,14 @@ class Scene:
         return sum(len(g.x) for g in self.groups)
 
 
-def _masses(g: _Group) -> tuple[float, np.ndarray, float]:
-    """Mass, principal inertia and bounding radius of one particle of a group."""
+def _masses(g: _Group) -> tuple[float, np.ndarray, float, float]:
+    """Mass, principal inertia, bounding radius and the nets' inner-sphere radius (0.9 r_inner,
+    where the training range ends; zero for analytic spheres, which have no such limit)."""
     if g.shape is None:
         m = g.density * math.pi / 6 * g.d_eq ** 3
-        return m, np.full(3, 0.1 * m * g.d_eq ** 2), 0.5 * g.d_eq
+        return m, np.full(3, 0.1 * m * g.d_eq ** 2), 0.5 * g.d_eq, 0.0
     return (g.density * g.shape.volume * g.d_eq ** 3, g.density * g.shape.inertia * g.d_eq ** 5,
-            g.shape.r_bound * g.d_eq)
+            g.shape.r_bound * g.d_eq, INNER_FRACTION * g.shape.r_inner * g.d_eq)
 
 
 def critical_dt(model: Model, overlap: float = 0.05) -> float:
@@ -157,6 +159,7 @@ class Simulation:
         rep = lambda vals: np.repeat(np.asarray(vals), count, axis=0)  # noqa: E731
         mass, inertia, r_bound = rep([p[0] for p in props]), rep([p[1] for p in props]), rep([p[2] for p in props])
         d_eq = rep([g.d_eq for g in scene.groups])
+        r_trained = rep([p[3] for p in props])
         n = int(sum(count))
         need_pp, need_pb = n >= 2, bool(scene.walls)  # model only what the scene requires
         pp = pb = pp_params = pb_params = pp_static = pb_static = None
@@ -184,7 +187,10 @@ class Simulation:
         f = lambda a: jnp.asarray(a, self.dtype)  # noqa: E731
         walls = scene.walls
         wall_n = f(np.array([w[1] for w in walls]).reshape(-1, 3))
+        if pp != "neural" and pb != "neural":
+            r_trained = np.zeros_like(r_trained)  # only the nets have a training range
         model = Model(mass=f(mass), inertia=f(inertia), d_eq=f(d_eq), r_bound=f(r_bound),
+                      r_trained=f(r_trained),
                       kn=f(scene.kn), kt=f(scene.kt), mu=f(scene.mu), damping=f(scene.damping),
                       gravity=f(scene.gravity), dt=f(dt), wall_normal=wall_n,
                       pp_params=pp_params, pb_params=pb_params, pp_backend=pp, pb_backend=pb,
@@ -232,6 +238,7 @@ class Simulation:
                            "potential": -jnp.sum(model.mass * (s.x @ model.gravity)),
                            "elastic": s.stats["elastic"], "contacts_pp": s.stats["contacts_pp"],
                            "contacts_pb": s.stats["contacts_pb"],
+                           "out_of_range": s.stats["out_of_range"],
                            "max_speed": jnp.max(jnp.linalg.norm(s.v, axis=-1))}
                     return (s, nb), out
                 return jax.lax.scan(body, (state, nbrs), None, length=steps)
@@ -265,6 +272,13 @@ class Simulation:
                     log(f"contact buffer overflowed: capacity {self.capacity}, rerunning the chunk")
                     continue
                 self._check(state, out)
+                deep = np.asarray(out["out_of_range"])
+                if deep.any():
+                    log(f"{int(deep.sum())} contact evaluations in steps {int(self.state.step) + 1}-"
+                        f"{int(self.state.step) + k} lie beyond the nets' training range (inner "
+                        f"spheres overlapping; first at step {int(self.state.step) + 1 + int(np.argmax(deep > 0))}): "
+                        "the nets extrapolate there; reduce the impact speed or dt, stiffen kn, "
+                        "or use backend='exact'")
                 self.state, self.nbrs = state, nbrs
                 for key, val in out.items():
                     series.setdefault(key, []).append(np.asarray(val))

@@ -92,7 +92,8 @@ def pair_forces(model: Model, state: State, idx: Array, omega: Array, capacity: 
     torque = jnp.zeros((n, 3), f.dtype).at[j].add(jnp.cross(rj, f)).at[i].add(jnp.cross(ri, -f))
     hist_j, hist_f, dropped = _store_history(n, model.history_slots, i, j, ft, live)
     elastic = 0.5 * model.kn * jnp.sum(vol ** 2)  # potential of the volume law, w = kn V^2 / 2
-    return force, torque, hist_j, hist_f, count, dropped, elastic
+    deep = jnp.sum(cand & (jnp.linalg.norm(xj - xi, axis=-1) < model.r_trained[i] + model.r_trained[j]))
+    return force, torque, hist_j, hist_f, count, dropped, elastic, deep
 
 
 def wall_forces(model: Model, state: State, omega: Array):
@@ -117,7 +118,8 @@ def wall_forces(model: Model, state: State, omega: Array):
     ft = jnp.where(live[..., None], tangential(state.hist_w, nrm, v_t, area, fn, model), 0.0)
     f = -fn[..., None] * nrm + ft  # on the particle
     elastic = 0.5 * model.kn * jnp.sum(vol ** 2)
-    return f.sum(1), jnp.cross(r, f).sum(1), -f.sum(0), ft, jnp.sum(live), elastic
+    deep = jnp.sum(jnp.sum((state.x[:, None, :] - wx) * wn, -1) < model.r_trained[:, None])
+    return f.sum(1), jnp.cross(r, f).sum(1), -f.sum(0), ft, jnp.sum(live), elastic, deep
 
 
 def evaluate(model: Model, state: State, nbrs, capacity: int) -> State:
@@ -127,18 +129,20 @@ def evaluate(model: Model, state: State, nbrs, capacity: int) -> State:
     torque = jnp.zeros_like(state.x)
     stats = dict(state.stats)
     stats["elastic"] = jnp.zeros((), state.x.dtype)
+    stats["out_of_range"] = jnp.zeros((), jnp.int32)
     new = {}
     if model.pp_backend is not None:
-        f, t, hj, hf, count, dropped, e = pair_forces(model, state, nbrs.idx, omega, capacity)
+        f, t, hj, hf, count, dropped, e, deep = pair_forces(model, state, nbrs.idx, omega, capacity)
         force, torque = force + f, torque + t
         new.update(hist_j=hj, hist_f=hf)
         stats.update(contacts_pp=count.astype(jnp.int32), history_dropped=dropped.astype(jnp.int32),
-                     elastic=stats["elastic"] + e)
+                     elastic=stats["elastic"] + e, out_of_range=deep.astype(jnp.int32))
     if model.pb_backend is not None and model.n_walls:
-        f, t, wf, hw, count, e = wall_forces(model, state, omega)
+        f, t, wf, hw, count, e, deep = wall_forces(model, state, omega)
         force, torque = force + f, torque + t
         new.update(hist_w=hw, wall_force=wf)
-        stats.update(contacts_pb=count.astype(jnp.int32), elastic=stats["elastic"] + e)
+        stats.update(contacts_pb=count.astype(jnp.int32), elastic=stats["elastic"] + e,
+                     out_of_range=stats["out_of_range"] + deep.astype(jnp.int32))
     force = cundall_damping(force, state.v, model.damping)
     torque = cundall_damping(torque, omega, model.damping)
     return state.replace(force=force, torque=torque, stats=stats, **new)
