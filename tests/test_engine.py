@@ -285,3 +285,28 @@ def test_contacts_beyond_the_nets_training_range_are_counted_and_reported():
     gentle = Simulation(Scene(gravity=(0, 0, 0)).add_particles(
         sand(400), D, [[0, 0, 0], [1.0 * D, 0, 0]], velocities=[[0.05, 0, 0], [-0.05, 0, 0]]), dt=1e-5)
     assert gentle.run(2000, chunk=1000, log=logs.append)["out_of_range"].sum() == 0
+
+
+def test_servo_wall_holds_its_target_stress_and_a_removed_wall_lets_go():
+    """A sphere squeezed between a floor and a servo lid reaches the lid's target force; once
+    the side gate is removed a sphere pressed against it is free to leave."""
+    target, area = 500.0, D ** 2  # Pa, m^2: 0.05 N on the lid
+    sc = Scene(gravity=(0, 0, 0), damping=0.7)
+    sc.add_spheres(D, [[0, 0, 0.5 * D]])
+    sc.add_wall((0, 0, 0), (0, 0, 1))
+    sc.add_wall((0, 0, 1.02 * D), (0, 0, -1), servo_stress=target, servo_area=area, servo_gain=2e-4)
+    sim = Simulation(sc, dt=1e-5)
+    sim.run(60_000, chunk=20_000)
+    lid = -float(np.dot(np.asarray(sim.state.wall_force[1]), [0, 0, -1]))
+    assert lid == pytest.approx(target * area, rel=1e-2)
+    np.testing.assert_allclose(float(sim.state.wall_force[0, 2]), -target * area, rtol=1e-2)
+
+    sc = Scene(gravity=(9.81, 0, 0), damping=0.0, kt=0.0)
+    sc.add_spheres(D, [[-0.5 * D, 0, 0]])
+    sc.add_wall((0, 0, 0), (-1, 0, 0))  # a gate at x = 0 holding the sphere against gravity
+    sim = Simulation(sc, dt=1e-5)
+    sim.run(5000, chunk=5000)
+    assert abs(float(sim.state.x[0, 0]) + 0.5 * D) < 0.05 * D  # held
+    sim.remove_wall(0)
+    out = sim.run(5000, chunk=5000)
+    assert out["contacts_pb"][-1] == 0 and float(sim.state.v[0, 0]) > 0.3  # falling freely

@@ -29,7 +29,8 @@ def _pytree(data: tuple[str, ...]):
 
 
 @_pytree(data=("mass", "inertia", "d_eq", "r_bound", "r_trained", "kn", "kt", "mu", "damping", "gravity",
-               "dt", "wall_normal", "pp_params", "pb_params"))
+               "dt", "wall_normal", "servo_stress", "servo_area", "servo_gain", "pp_params",
+               "pb_params"))
 @dataclass(frozen=True)
 class Model:
     """Static scene description; `pp_backend` / `pb_backend` are None when a scene lacks that
@@ -47,6 +48,9 @@ class Model:
     gravity: Array  # (3,)
     dt: Array
     wall_normal: Array  # (W, 3) unit normals pointing into the domain
+    servo_stress: Array  # (W,) target compressive stress (Pa) of servo walls; NaN: prescribed motion
+    servo_area: Array  # (W,) area the servo stress acts on (m^2)
+    servo_gain: Array  # (W,) wall speed per unit stress error (m / (s Pa))
     pp_params: Any = None  # backend parameters (e.g. the nets' weights), a pytree
     pb_params: Any = None
     pp_backend: str | None = None  # "sphere" | "neural" | None
@@ -65,7 +69,7 @@ class Model:
 
 
 @_pytree(data=("x", "q", "v", "pi", "force", "torque", "hist_j", "hist_f", "hist_w", "wall_x",
-               "wall_v", "wall_force", "t", "step", "stats"))
+               "wall_v", "wall_force", "wall_on", "t", "step", "stats"))
 @dataclass(frozen=True)
 class State:
     x: Array  # (N, 3) centroid positions
@@ -80,6 +84,7 @@ class State:
     wall_x: Array  # (W, 3) a point of each wall
     wall_v: Array  # (W, 3) prescribed wall velocities
     wall_force: Array  # (W, 3) force the particles exert on each wall
+    wall_on: Array  # (W,) 1.0 for a present wall, 0.0 once removed (column collapse)
     t: Array
     step: Array
     stats: dict = field(default_factory=dict)  # per-step diagnostics (contacts, overflow counts)
@@ -100,4 +105,5 @@ def zeros_state(x: Array, q: Array, v: Array, omega_body: Array, inertia: Array,
                  hist_j=jnp.full((n, slots), -1, jnp.int32), hist_f=jnp.zeros((n, slots, 3), x.dtype),
                  hist_w=jnp.zeros((n, w, 3), x.dtype),
                  wall_x=wall_x, wall_v=wall_v, wall_force=jnp.zeros((w, 3), x.dtype),
+                 wall_on=jnp.ones((w,), x.dtype),
                  t=jnp.zeros((), x.dtype), step=jnp.zeros((), jnp.int32), stats=stats)

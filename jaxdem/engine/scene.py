@@ -80,12 +80,20 @@ class Scene:
         omegas are body-frame angular velocities."""
         return self._add(shape, d_eq, positions, quats, velocities, omegas, density)
 
-    def add_wall(self, point, normal, velocity=(0.0, 0.0, 0.0)) -> "Scene":
-        """Plane wall through `point`; `normal` points into the domain (the particles' side)."""
+    def add_wall(self, point, normal, velocity=(0.0, 0.0, 0.0), servo_stress: float | None = None,
+                 servo_area: float = 1.0, servo_gain: float = 0.0) -> "Scene":
+        """Plane wall through `point`; `normal` points into the domain (the particles' side).
+        With `servo_stress` (Pa) the wall moves along its normal to hold that compressive stress
+        over `servo_area`, at `servo_gain` m/s per Pa of error; otherwise at `velocity`."""
         n = np.asarray(normal, float)
         if np.linalg.norm(n) == 0:
             raise ValueError("a wall normal must be non-zero")
-        self.walls.append((np.asarray(point, float), n / np.linalg.norm(n), np.asarray(velocity, float)))
+        if servo_stress is not None and (servo_area <= 0 or servo_gain <= 0):
+            raise ValueError("a servo wall needs servo_area > 0 and servo_gain > 0")
+        servo = (np.nan if servo_stress is None else float(servo_stress), float(servo_area),
+                 float(servo_gain))
+        self.walls.append((np.asarray(point, float), n / np.linalg.norm(n),
+                           np.asarray(velocity, float), servo))
         return self
 
     def add_box(self, lo, hi, top: bool = False) -> "Scene":
@@ -187,12 +195,15 @@ class Simulation:
         f = lambda a: jnp.asarray(a, self.dtype)  # noqa: E731
         walls = scene.walls
         wall_n = f(np.array([w[1] for w in walls]).reshape(-1, 3))
+        servo = np.array([w[3] for w in walls]).reshape(-1, 3)
         if pp != "neural" and pb != "neural":
             r_trained = np.zeros_like(r_trained)  # only the nets have a training range
         model = Model(mass=f(mass), inertia=f(inertia), d_eq=f(d_eq), r_bound=f(r_bound),
                       r_trained=f(r_trained),
                       kn=f(scene.kn), kt=f(scene.kt), mu=f(scene.mu), damping=f(scene.damping),
                       gravity=f(scene.gravity), dt=f(dt), wall_normal=wall_n,
+                      servo_stress=f(servo[:, 0]), servo_area=f(servo[:, 1]),
+                      servo_gain=f(servo[:, 2]),
                       pp_params=pp_params, pb_params=pb_params, pp_backend=pp, pb_backend=pb,
                       pp_static=pp_static, pb_static=pb_static)
         x = np.concatenate([g.x for g in scene.groups])
@@ -286,6 +297,13 @@ class Simulation:
                 bar.update(k)
         bar.close()
         return {k: np.concatenate(v) for k, v in series.items()}
+
+    def remove_wall(self, k: int) -> None:
+        """Take wall k away (e.g. the gate of a column collapse); its contacts end at once."""
+        if not 0 <= k < self.model.n_walls:
+            raise ValueError(f"no wall {k}: the scene has {self.model.n_walls}")
+        self.state = self.state.replace(wall_on=self.state.wall_on.at[k].set(0.0),
+                                        wall_force=self.state.wall_force.at[k].set(0.0))
 
     # ---- checkpoints --------------------------------------------------------------------------
     def save(self, path) -> None:

@@ -108,7 +108,7 @@ def wall_forces(model: Model, state: State, omega: Array):
         g = exact.plane_geometry(*model.pb_static, x, state.q[:, None, :], model.d_eq[:, None], wx, wn)
     else:
         raise ValueError(f"unknown particle-wall backend {model.pb_backend!r}")
-    live = g["flag"]
+    live = g["flag"] & (state.wall_on[None] > 0)
     vol, area = jnp.where(live, g["volume"], 0.0), jnp.where(live, g["area"], 0.0)
     nrm = g["normal"]  # particle -> wall
     fn = model.kn * vol * area
@@ -118,7 +118,8 @@ def wall_forces(model: Model, state: State, omega: Array):
     ft = jnp.where(live[..., None], tangential(state.hist_w, nrm, v_t, area, fn, model), 0.0)
     f = -fn[..., None] * nrm + ft  # on the particle
     elastic = 0.5 * model.kn * jnp.sum(vol ** 2)
-    deep = jnp.sum(jnp.sum((state.x[:, None, :] - wx) * wn, -1) < model.r_trained[:, None])
+    deep = jnp.sum((jnp.sum((state.x[:, None, :] - wx) * wn, -1) < model.r_trained[:, None])
+                   & (state.wall_on[None] > 0))
     return f.sum(1), jnp.cross(r, f).sum(1), -f.sum(0), ft, jnp.sum(live), elastic, deep
 
 
@@ -148,9 +149,20 @@ def evaluate(model: Model, state: State, nbrs, capacity: int) -> State:
     return state.replace(force=force, torque=torque, stats=stats, **new)
 
 
+def servo(model: Model, state: State) -> Array:
+    """Wall velocities: servo walls move along their normal at gain x (target - measured)
+    compressive stress (measured from the last step's reaction); the others keep theirs."""
+    stress = -jnp.sum(state.wall_force * model.wall_normal, -1) / model.servo_area
+    on = jnp.isfinite(model.servo_stress)
+    speed = model.servo_gain * (jnp.where(on, model.servo_stress, 0.0) - stress)
+    return jnp.where(on[:, None], speed[:, None] * model.wall_normal, state.wall_v)
+
+
 def step(model: Model, state: State, nbrs, capacity: int = 0):
     """Advance one time step; returns the new state and the updated neighbour list."""
     h = model.dt
+    if model.n_walls:
+        state = state.replace(wall_v=servo(model, state))
     m = model.mass[:, None]
     v = state.v + 0.5 * h * state.force / m
     pi = state.pi + 0.5 * h * to_body(state.q, state.torque)
