@@ -100,3 +100,10 @@ def test_nets_directory_layout():
     for name in available_pretrained():
         d = Path(PRETRAINED_DIR / name)
         assert {"meta.json", "shape.npz", "pp", "pb"} <= {x.name for x in d.iterdir()}
+
+
+def test_shipped_nets_are_found_by_shape():
+    from jaxdem.nets.bundle import pretrained_for
+
+    assert [pretrained_for(make()) for make in SHAPES.values()] == list(SHAPES)
+    assert pretrained_for(sand(400, seed=1)) is None  # another grain: no nets

@@ -371,7 +371,8 @@ def _allocate(fn, x, extra: int):
 
 def _nets_for(scene: Scene, nets, need_nets: bool = True):
     """The nets for a scene of one mesh shape and size: given, or shipped ones by shape hash."""
-    from ..nets import ContactNets, available_pretrained, pretrained
+    from ..nets import ContactNets, pretrained
+    from ..nets.bundle import pretrained_for
 
     shapes = {g.shape.hash for g in scene.groups if g.shape is not None}
     if len(shapes) > 1 or any(g.shape is None for g in scene.groups):
@@ -383,11 +384,11 @@ def _nets_for(scene: Scene, nets, need_nets: bool = True):
     if not need_nets:
         return None
     if nets is None:
-        found = [n for n in available_pretrained() if pretrained(n).shape_hash == shape.hash]
-        if not found:
+        name = pretrained_for(shape)
+        if name is None:
             raise ValueError(f"no nets for shape {shape.name} ({shape.hash}): pass nets= "
                              "(train them with `jaxdem train`)")
-        nets = pretrained(found[0])
+        nets = pretrained(name)
     if not isinstance(nets, ContactNets):
         raise ValueError("nets= must be a ContactNets bundle")
     nets.check_shape(shape)

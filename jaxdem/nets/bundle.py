@@ -125,6 +125,14 @@ def available_pretrained() -> list[str]:
     return sorted(p.name for p in PRETRAINED_DIR.glob("*") if (p / "meta.json").is_file())
 
 
+def pretrained_for(shape: Shape) -> str | None:
+    """Name of the shipped nets trained for this mesh (matched by content hash), if any."""
+    for name in available_pretrained():
+        if json.loads((PRETRAINED_DIR / name / "meta.json").read_text())["shape_hash"] == shape.hash:
+            return name
+    return None
+
+
 def pretrained(name: str) -> ContactNets:
     """Shipped nets by shape name ('sphere', 'sand', 'bolt'); see docs/BENCHMARKS.md for how
     each was made and how accurate it is."""
