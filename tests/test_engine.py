@@ -310,3 +310,44 @@ def test_servo_wall_holds_its_target_stress_and_a_removed_wall_lets_go():
     sim.remove_wall(0)
     out = sim.run(5000, chunk=5000)
     assert out["contacts_pb"][-1] == 0 and float(sim.state.v[0, 0]) > 0.3  # falling freely
+
+
+def test_mixed_sizes_and_shapes_exact_backend():
+    """A small sand grain hits a large bolt (two species, one pair kind a < b): the exact
+    backend resolves it once per pair, equal and opposite, and conserves energy undamped."""
+    from jaxdem.shapes import bolt
+
+    sc = Scene(gravity=(0, 0, 0), damping=0.0, kt=0.0)
+    sc.add_particles(bolt(1000), 2 * D, [[2.9 * D, 0.05 * D, 0]], velocities=[[-0.1, 0, 0]])
+    sc.add_particles(sand(400), D, [[0, 0, 0]], velocities=[[0.3, 0, 0]])
+    sim = Simulation(sc, dt=1e-5, backend="exact")
+    assert np.asarray(sim.model.species).tolist() == [0, 1]
+    out = sim.run(4000, chunk=1000)
+    assert out["contacts_pp"].max() == 1 and out["contacts_pp"][-1] == 0
+    m, v = np.asarray(sim.model.mass), np.asarray(sim.state.v)
+    np.testing.assert_allclose((m[:, None] * v).sum(0), m @ np.array([[-0.1, 0, 0], [0.3, 0, 0]]),
+                               atol=1e-15)
+    e = out["kinetic"] + out["elastic"]
+    assert abs(e[-1] / e[0] - 1) < 1e-4
+    assert v[1, 0] < 0.3 - 0.05  # the small grain bounced off
+
+
+def test_mixed_sphere_sizes_conserve_energy():
+    sc = Scene(gravity=(0, 0, 0), kt=0.0, damping=0.0)
+    sc.add_spheres(2 * D, [[0, 0, 0]])
+    sc.add_spheres(D, [[1.55 * D, 0.2 * D, 0]], velocities=[[-0.5, 0, 0]])
+    sim = Simulation(sc, dt=1e-6)
+    out = sim.run(20_000, chunk=5000)
+    assert out["contacts_pp"].max() == 1 and out["contacts_pp"][-1] == 0
+    e = energy(out)
+    assert np.max(np.abs(e / e[0] - 1)) < 1e-4
+    m, v = np.asarray(sim.model.mass), np.asarray(sim.state.v)
+    np.testing.assert_allclose((m[:, None] * v).sum(0), [-0.5 * m[1], 0, 0], atol=1e-15)
+
+
+def test_neural_backend_names_a_missing_pair_kind():
+    sc = Scene()
+    sc.add_particles(sand(400), D, [[0, 0, 0]])
+    sc.add_particles(sand(400), 2 * D, [[3 * D, 0, 0]])
+    with pytest.raises(ValueError, match="backend='exact'"):
+        Simulation(sc, dt=1e-5)

@@ -1,9 +1,12 @@
-"""The `exact` backend (the paper's GeoDEM): manifold3d Booleans through one `jax.pure_callback`
-per step for all candidate pairs, spread over the worker processes of `jaxdem.geometry`.
+"""The `exact` backend (the paper's GeoDEM).
 
-Candidates are the neighbour-list pairs that pass the bounding-sphere test; only those reach the
-host. Fields come back in B-in-A unit coordinates and are scaled and rotated as in the neural
-backend. Not differentiable (a custom JVP from S and G is future work).
+Pairs: manifold3d Booleans through one `jax.pure_callback` per step for all candidate pairs of
+all kinds, spread over the worker processes of `jaxdem.geometry`. Candidates are the neighbour-list
+pairs that pass the bounding-sphere test; only those are computed on the host. Fields come back
+in B-in-A unit coordinates and are scaled and rotated as in the neural backend. Not
+differentiable (a custom JVP from S and G is future work).
+Planes: the mesh clipped by the wall in pure JAX (`clip.py`), exact to round-off, on a compacted
+buffer of the particle-wall entries within a bounding radius.
 """
 
 from __future__ import annotations
@@ -12,78 +15,72 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..quaternions import quat_conj, quat_mul, quat_to_matrix
 from ..geometry import exact_pair_contacts
+from ..quaternions import quat_to_matrix
 from ..shapes import Shape
+from .buffer import compact, scatter
+from .clip import clip_mesh
+from .neural import relative_pose
 
 Array = jax.Array
 # Results cross the host boundary in float32: jax.enable_x64 is thread-local and the callback
 # runs on another thread, where float64 returns would be refused; unit-frame fields need no more.
 CALLBACK_DTYPE = np.float32
+NAMES = ("flag", "volume", "area", "point", "normal")
 
 
-def _host(shape: Shape, workers: int, dtype):
-    def run(rel, q_rel, cand):
-        rel, q_rel, cand = np.asarray(rel), np.asarray(q_rel), np.asarray(cand, bool)
+def _host(kinds: tuple[tuple[Shape, Shape, float], ...], workers: int, dtype):
+    def run(rel, q_rel, kind, cand):
+        rel, q_rel, kind = np.asarray(rel), np.asarray(q_rel), np.asarray(kind)
+        cand = np.asarray(cand, bool)
         shp = cand.shape
-        rel, q_rel, cand = rel.reshape(-1, 3), q_rel.reshape(-1, 4), cand.reshape(-1)
+        rel, q_rel, kind, cand = rel.reshape(-1, 3), q_rel.reshape(-1, 4), kind.reshape(-1), cand.reshape(-1)
         out = {"flag": np.zeros(len(cand), bool), "volume": np.zeros(len(cand)),
                "area": np.zeros(len(cand)), "point": np.zeros((len(cand), 3)),
                "normal": np.zeros((len(cand), 3))}
-        k = np.flatnonzero(cand)
-        if len(k):
-            g = exact_pair_contacts(shape, shape, rel[k], q_rel[k], workers=workers)
-            for name in out:
-                out[name][k] = getattr(g, name)
-        return tuple(out[n].reshape(shp + out[n].shape[1:]).astype(
-            bool if n == "flag" else dtype) for n in ("flag", "volume", "area", "point", "normal"))
+        for k, (shape_a, shape_b, scale) in enumerate(kinds):
+            sel = np.flatnonzero(cand & (kind == k))
+            if len(sel):
+                g = exact_pair_contacts(shape_a, shape_b, rel[sel], q_rel[sel], scale_b=scale,
+                                        workers=workers)
+                for name in out:
+                    out[name][sel] = getattr(g, name)
+        return tuple(out[n].reshape(shp + out[n].shape[1:]).astype(bool if n == "flag" else dtype)
+                     for n in NAMES)
     return run
 
 
-def pair_geometry(shape: Shape, workers: int, x_a: Array, q_a: Array, x_b: Array, q_b: Array,
-                  d: Array, candidate: Array) -> tuple[dict[str, Array], Array]:
-    """World-frame exact fields of candidate pairs (P,) of one shape and size d."""
-    rot_a = quat_to_matrix(q_a)
-    rel = jnp.einsum("...ji,...j->...i", rot_a, x_b - x_a) / d[..., None]
-    q_rel = quat_mul(quat_conj(q_a), q_b)
+def pair_geometry(static, x_a: Array, q_a: Array, x_b: Array, q_b: Array, d_a: Array,
+                  kind: Array, candidate: Array) -> dict[str, Array]:
+    """World-frame exact fields of candidate pairs (P,); static = (kinds, workers) with kinds
+    a tuple of (shape A, shape B, d_B / d_A) indexed by `kind`."""
+    kinds, workers = static
+    rel, q_rel = relative_pose(x_a, q_a, x_b, q_b, d_a)
     p, f, c = candidate.shape, x_a.dtype, CALLBACK_DTYPE
-    shapes = (jax.ShapeDtypeStruct(p, bool), jax.ShapeDtypeStruct(p, c), jax.ShapeDtypeStruct(p, c),
-              jax.ShapeDtypeStruct(p + (3,), c), jax.ShapeDtypeStruct(p + (3,), c))
+    shapes = tuple(jax.ShapeDtypeStruct(p + ((3,) if n in ("point", "normal") else ()),
+                                        bool if n == "flag" else c) for n in NAMES)
     flag, vol, area, point, normal = (
         a.astype(f) if a.dtype != bool else a for a in jax.pure_callback(
-            _host(shape, workers, c), shapes, rel, q_rel, candidate, vmap_method="broadcast_all"))
-    out = {"flag": flag & candidate, "volume": vol * d ** 3, "area": area * d ** 2,
-           "point": x_a + jnp.einsum("...ij,...j->...i", rot_a, point) * d[..., None],
-           "normal": jnp.einsum("...ij,...j->...i", rot_a, normal)}
-    return out, jnp.sum(out["flag"])
-
-
-def _host_plane(shape: Shape, workers: int, dtype):
-    from ..geometry import exact_plane_contacts
-
-    def run(n_body, dist):
-        n_body, dist = np.asarray(n_body), np.asarray(dist)
-        shp = dist.shape
-        g = exact_plane_contacts(shape, n_body.reshape(-1, 3), dist.reshape(-1), workers=workers)
-        return (np.asarray(g.flag, bool).reshape(shp), g.volume.reshape(shp).astype(dtype),
-                g.area.reshape(shp).astype(dtype), g.point.reshape(shp + (3,)).astype(dtype))
-    return run
-
-
-def plane_geometry(shape: Shape, workers: int, x: Array, q: Array, d: Array, wall_x: Array,
-                   wall_n: Array) -> dict[str, Array]:
-    """Exact particle-wall fields (broadcast shapes (..., 3)); normal from particle to wall.
-    Through the host like the pairs (a pure-JAX mesh clipping is future work)."""
-    rot = quat_to_matrix(q)
-    n_body = -jnp.einsum("...ji,...j->...i", rot, wall_n)
-    dist = jnp.sum((x - wall_x) * wall_n, -1) / d
-    shp, f, c = dist.shape, x.dtype, CALLBACK_DTYPE
-    shapes = (jax.ShapeDtypeStruct(shp, bool), jax.ShapeDtypeStruct(shp, c),
-              jax.ShapeDtypeStruct(shp, c), jax.ShapeDtypeStruct(shp + (3,), c))
-    flag, vol, area, point = (
-        a.astype(f) if a.dtype != bool else a for a in jax.pure_callback(
-            _host_plane(shape, workers, c), shapes, jnp.broadcast_to(n_body, shp + (3,)), dist,
+            _host(kinds, workers, c), shapes, rel, q_rel, kind, candidate,
             vmap_method="broadcast_all"))
-    return {"flag": flag, "volume": vol * d ** 3, "area": area * d ** 2,
-            "point": x + jnp.einsum("...ij,...j->...i", rot, point) * d[..., None],
-            "normal": jnp.broadcast_to(-wall_n, shp + (3,)).astype(f)}
+    rot_a = quat_to_matrix(q_a)
+    return {"flag": flag & candidate, "volume": vol * d_a ** 3, "area": area * d_a ** 2,
+            "point": x_a + jnp.einsum("...ij,...j->...i", rot_a, point) * d_a[..., None],
+            "normal": jnp.einsum("...ij,...j->...i", rot_a, normal)}
+
+
+def plane_geometry(shape: Shape, x: Array, q: Array, d: Array, wall_x: Array, wall_n: Array,
+                   mask: Array, capacity: int) -> tuple[dict[str, Array], Array]:
+    """Exact fields of the masked particle-wall entries (flat (M,) arrays) of one shape by
+    mesh clipping; returns the fields and the number of masked entries."""
+    f, m = x.dtype, mask.shape[0]
+    slot, at, live = compact(mask, capacity)
+    xs, ws, ns, ds = x[at], wall_x[at], wall_n[at], d[at]
+    rot = quat_to_matrix(q[at])
+    n_body = -jnp.einsum("...ji,...j->...i", rot, ns)
+    dist = jnp.sum((xs - ws) * ns, -1) / ds
+    verts = jnp.asarray(shape.vertices, f)
+    g = jax.vmap(lambda nb, di: clip_mesh(verts, shape.faces, nb, di))(n_body, dist)
+    out = {"flag": g["flag"], "volume": g["volume"] * ds ** 3, "area": g["area"] * ds ** 2,
+           "point": xs + jnp.einsum("...ij,...j->...i", rot, g["point"]) * ds[..., None]}
+    return scatter(out, slot, live, m, f), jnp.sum(mask)

@@ -28,7 +28,7 @@ def _pytree(data: tuple[str, ...]):
     return wrap
 
 
-@_pytree(data=("mass", "inertia", "d_eq", "r_bound", "r_trained", "kn", "kt", "mu", "damping", "gravity",
+@_pytree(data=("species", "mass", "inertia", "d_eq", "r_bound", "r_trained", "kn", "kt", "mu", "damping", "gravity",
                "dt", "wall_normal", "servo_stress", "servo_area", "servo_gain", "pp_params",
                "pb_params"))
 @dataclass(frozen=True)
@@ -36,6 +36,7 @@ class Model:
     """Static scene description; `pp_backend` / `pb_backend` are None when a scene lacks that
     interaction (it is then neither traced nor evaluated)."""
 
+    species: Array  # (N,) int32 index into the scene's species (shape, d_eq)
     mass: Array  # (N,)
     inertia: Array  # (N, 3) principal moments (the canonical frame's axes)
     d_eq: Array  # (N,)
@@ -55,8 +56,8 @@ class Model:
     pb_params: Any = None
     pp_backend: str | None = None  # "sphere" | "neural" | None
     pb_backend: str | None = None
-    pp_static: Any = None  # hashable backend constants (e.g. the nets' graph definition)
-    pb_static: Any = None
+    pp_static: Any = None  # hashable constants: (kind table [a][b], per-kind nets or shapes)
+    pb_static: Any = None  # per species: the nets' graph definition or the shape
     history_slots: int = 12  # tangential springs kept per particle (partners j > i)
 
     @property
@@ -100,7 +101,8 @@ def zeros_state(x: Array, q: Array, v: Array, omega_body: Array, inertia: Array,
     z = jnp.zeros((n, 3), x.dtype)
     stats = {"contacts_pp": jnp.zeros((), jnp.int32), "contacts_pb": jnp.zeros((), jnp.int32),
              "history_dropped": jnp.zeros((), jnp.int32), "elastic": jnp.zeros((), x.dtype),
-             "out_of_range": jnp.zeros((), jnp.int32)}
+             "out_of_range": jnp.zeros((), jnp.int32),
+             **{f"need_{k}": jnp.zeros((), jnp.int32) for k in ("candidates", "contacts", "walls")}}
     return State(x=x, q=q, v=v, pi=omega_body * inertia, force=z, torque=z,
                  hist_j=jnp.full((n, slots), -1, jnp.int32), hist_f=jnp.zeros((n, slots, 3), x.dtype),
                  hist_w=jnp.zeros((n, w, 3), x.dtype),

@@ -140,9 +140,11 @@ class Simulation:
     """Model, State and neighbour list of a scene, and a chunked, jitted runner."""
 
     def __init__(self, scene: Scene, dt: float, backend: str = "auto", nets=None,
-                 skin: float | None = None, contact_capacity: int | None = None,
+                 skin: float | None = None, capacity: dict | None = None,
                  max_speed: float = 100.0, workers: int = 2, dtype=jnp.float64):
-        """backend: "auto" (spheres: sphere; meshes: neural), "neural" or "exact" (meshes)."""
+        """backend: "auto" (spheres: sphere; meshes: neural), "neural" or "exact" (meshes).
+        capacity: initial buffer sizes {"candidates", "contacts", "walls"}; by default sized from
+        the first evaluation (x 1.5) and grown, with a rerun of the chunk, when a run outgrows them."""
         if not scene.groups:
             raise ValueError("the scene has no particles: add_spheres or add_particles first")
         self.scene, self.max_speed, self.dtype = scene, max_speed, dtype
@@ -150,8 +152,13 @@ class Simulation:
             self.model, self.state = self._build(scene, float(dt), backend, nets, workers)
             d = float(np.max(np.asarray(self.model.d_eq)))
             self.skin = 0.1 * d if skin is None else float(skin)
-            self.capacity = contact_capacity or max(64, 8 * self.model.n)
             self._nbr_fn, self.nbrs = self._neighbours()
+            slots = 1 if self.nbrs is None else int(self.nbrs.idx.shape[1])
+            full = {"candidates": slots, "contacts": slots,
+                    "walls": max(1, self.model.n * self.model.n_walls)}
+            self.capacity = dict(capacity) if capacity else {
+                k: _bucket(int(1.5 * int(self._evaluate(self.state, full).stats[f"need_{k}"])) + 16)
+                for k in full}
             self.state = self._evaluate(self.state)
         est = critical_dt(self.model)
         if dt > est:
@@ -168,38 +175,29 @@ class Simulation:
         mass, inertia, r_bound = rep([p[0] for p in props]), rep([p[1] for p in props]), rep([p[2] for p in props])
         d_eq = rep([g.d_eq for g in scene.groups])
         r_trained = rep([p[3] for p in props])
+        species, group_species = _species(scene)
         n = int(sum(count))
         need_pp, need_pb = n >= 2, bool(scene.walls)  # model only what the scene requires
-        pp = pb = pp_params = pb_params = pp_static = pb_static = None
         if backend not in ("auto", "neural", "exact"):
             raise ValueError(f"unknown backend {backend!r}: use auto, neural or exact")
-        if all(g.shape is None for g in scene.groups):
-            if backend != "auto":
-                raise ValueError("a scene of spheres uses the analytic sphere backend: backend='auto'")
-            pp, pb = ("sphere" if need_pp else None), ("sphere" if need_pb else None)
-        elif backend == "exact":
-            _nets_for(scene, None, need_nets=False)
-            shape = scene.groups[0].shape
-            pp, pb = ("exact" if need_pp else None), ("exact" if need_pb else None)
-            pp_static = pb_static = (shape, int(workers))
-        elif need_pp or need_pb:
-            from flax import nnx
-
-            nets = _nets_for(scene, nets)
-            if need_pp:
-                pp = "neural"
-                pp_static, pp_params = nnx.split(nets.nets["pp"])
-            if need_pb:
-                pb = "neural"
-                pb_static, pb_params = nnx.split(nets.nets["pb"])
+        spheres = [g.shape is None for g in scene.groups]
+        if any(spheres) and not all(spheres):
+            raise ValueError("analytic spheres cannot share a scene with mesh particles: add the "
+                             "spheres as meshes, add_particles(jaxdem.shapes.sphere(400), ...)")
+        if all(spheres) and backend != "auto":
+            raise ValueError("a scene of spheres uses the analytic sphere backend: backend='auto'")
+        kind = "sphere" if all(spheres) else ("exact" if backend == "exact" else "neural")
+        pp = kind if need_pp else None
+        pb = kind if need_pb else None
+        pp_static, pp_params, pb_static, pb_params = _backend_constants(species, pp, pb, nets, workers)
         f = lambda a: jnp.asarray(a, self.dtype)  # noqa: E731
         walls = scene.walls
         wall_n = f(np.array([w[1] for w in walls]).reshape(-1, 3))
         servo = np.array([w[3] for w in walls]).reshape(-1, 3)
         if pp != "neural" and pb != "neural":
             r_trained = np.zeros_like(r_trained)  # only the nets have a training range
-        model = Model(mass=f(mass), inertia=f(inertia), d_eq=f(d_eq), r_bound=f(r_bound),
-                      r_trained=f(r_trained),
+        model = Model(species=jnp.asarray(rep(group_species), jnp.int32), mass=f(mass),
+                      inertia=f(inertia), d_eq=f(d_eq), r_bound=f(r_bound), r_trained=f(r_trained),
                       kn=f(scene.kn), kt=f(scene.kt), mu=f(scene.mu), damping=f(scene.damping),
                       gravity=f(scene.gravity), dt=f(dt), wall_normal=wall_n,
                       servo_stress=f(servo[:, 0]), servo_area=f(servo[:, 1]),
@@ -229,16 +227,23 @@ class Simulation:
                                      format=partition.NeighborListFormat.OrderedSparse)
         return fn, _allocate(fn, self.state.x, self.model.n)
 
-    def _evaluate(self, state: State) -> State:
+    @property
+    def caps(self) -> tuple[int, int, int]:
+        c = self.capacity
+        return int(c["candidates"]), int(c["contacts"]), int(c["walls"])
+
+    def _evaluate(self, state: State, capacity: dict | None = None) -> State:
         from .step import evaluate
 
-        return jax.jit(evaluate, static_argnums=3)(self.model, state, self.nbrs, self.capacity)
+        c = self.caps if capacity is None else (capacity["candidates"], capacity["contacts"],
+                                                capacity["walls"])
+        return jax.jit(evaluate, static_argnums=3)(self.model, state, self.nbrs, c)
 
     # ---- running ----------------------------------------------------------------------------
     def _chunk_fn(self, steps: int):
-        key = (steps, self.capacity)
+        key = (steps, self.caps)
         if key not in self._chunks:
-            cap = self.capacity
+            cap = self.caps
 
             def run(model, state, nbrs):
                 def body(carry, _):
@@ -250,6 +255,7 @@ class Simulation:
                            "elastic": s.stats["elastic"], "contacts_pp": s.stats["contacts_pp"],
                            "contacts_pb": s.stats["contacts_pb"],
                            "out_of_range": s.stats["out_of_range"],
+                           **{k: v for k, v in s.stats.items() if k.startswith("need_")},
                            "max_speed": jnp.max(jnp.linalg.norm(s.v, axis=-1))}
                     return (s, nb), out
                 return jax.lax.scan(body, (state, nbrs), None, length=steps)
@@ -278,9 +284,13 @@ class Simulation:
                         f"capacity {cap} -> {2 * cap + self.model.n}, rerunning the chunk")
                     self.nbrs = _allocate(self._nbr_fn, self.state.x, cap + self.model.n)
                     continue
-                if self.model.pp_backend == "neural" and int(np.max(out["contacts_pp"])) > self.capacity:
-                    self.capacity = int(2 ** math.ceil(math.log2(1.5 * int(np.max(out["contacts_pp"])))))
-                    log(f"contact buffer overflowed: capacity {self.capacity}, rerunning the chunk")
+                over = {k: int(np.max(out[f"need_{k}"])) for k in self.capacity
+                        if int(np.max(out[f"need_{k}"])) > self.capacity[k]}
+                if over:
+                    for k, need in over.items():
+                        self.capacity[k] = _bucket(int(1.5 * need))
+                    log(f"buffer overflow ({', '.join(over)}): capacities now {self.capacity}, "
+                        "rerunning the chunk")
                     continue
                 self._check(state, out)
                 deep = np.asarray(out["out_of_range"])
@@ -319,7 +329,7 @@ class Simulation:
         io = ocp.StandardCheckpointer()
         io.save(path / "state", self.state, force=True)
         io.wait_until_finished()
-        meta = {"contact_capacity": self.capacity, "n": self.model.n, "dt": float(self.model.dt),
+        meta = {"capacity": self.capacity, "n": self.model.n, "dt": float(self.model.dt),
                 "neighbour_capacity": None if self.nbrs is None else int(self.nbrs.idx.shape[1])}
         tmp = path / ".sim.json.tmp"
         tmp.write_text(json.dumps(meta))
@@ -339,7 +349,7 @@ class Simulation:
                              "restore into a Simulation of the same scene")
         with jax.enable_x64(self.dtype == jnp.float64):
             self.state = ocp.StandardCheckpointer().restore(path / "state", self.state)
-            self.capacity = meta["contact_capacity"]
+            self.capacity = dict(meta["capacity"])
             if self.nbrs is not None:
                 base = int(_allocate(self._nbr_fn, self.state.x, 0).idx.shape[1])
                 self.nbrs = _allocate(self._nbr_fn, self.state.x, max(0, meta["neighbour_capacity"] - base))
@@ -362,6 +372,16 @@ class Simulation:
             f"({float(self.model.kn):g}), or overlapping initial positions")
 
 
+def _bucket(n: int) -> int:
+    """The smallest of 4, 5, 6, 7 x 2^k at least n: buffer sizes within 25 % of the need, few
+    distinct sizes (each one compiles once)."""
+    k = max(0, int(n).bit_length() - 3)
+    for m in (4, 5, 6, 7, 8):
+        if m << k >= n:
+            return m << k
+    raise AssertionError
+
+
 def _allocate(fn, x, extra: int):
     """jax-md allocation; its int64 -> int32 scatter under x64 warns upstream, harmlessly."""
     with warnings.catch_warnings():
@@ -369,27 +389,72 @@ def _allocate(fn, x, extra: int):
         return fn.allocate(x, extra_capacity=extra)
 
 
-def _nets_for(scene: Scene, nets, need_nets: bool = True):
-    """The nets for a scene of one mesh shape and size: given, or shipped ones by shape hash."""
+def _species(scene: Scene) -> tuple[list[tuple[Shape | None, float]], list[int]]:
+    """The distinct (shape, d_eq) of a scene in order of appearance, and each group's index."""
+    species: list[tuple[Shape | None, float]] = []
+    index = []
+    for g in scene.groups:
+        key = (g.shape, g.d_eq)
+        if key not in species:
+            species.append(key)
+        index.append(species.index(key))
+    return species, index
+
+
+def _kind_table(species: list) -> tuple[tuple[tuple[int, ...], ...], list[tuple[int, int]]]:
+    """Kinds (a <= b) of the species pairs and the table [a][b] -> kind index."""
+    s = len(species)
+    kinds = [(a, b) for a in range(s) for b in range(a, s)]
+    table = tuple(tuple(kinds.index((min(a, b), max(a, b))) for b in range(s)) for a in range(s))
+    return table, kinds
+
+
+def _backend_constants(species: list, pp: str | None, pb: str | None, nets, workers: int):
+    """(pp_static, pp_params, pb_static, pb_params) of the chosen backends (DESIGN §5)."""
+    pp_static = pp_params = pb_static = pb_params = None
+    table, kinds = _kind_table(species)
+    if pp == "exact":
+        pp_static = (table, tuple((species[a][0], species[b][0], species[b][1] / species[a][1])
+                                  for a, b in kinds), int(workers))
+    if pb == "exact":
+        pb_static = tuple(shape for shape, _ in species)
+    if "neural" in (pp, pb):
+        from flax import nnx
+
+        if pp == "neural":
+            split = [nnx.split(_pair_nets(species[a], species[b], nets).nets["pp"]) for a, b in kinds]
+            pp_static, pp_params = (table, tuple(g for g, _ in split)), tuple(p for _, p in split)
+        if pb == "neural":
+            split = [nnx.split(_shape_nets(shape, nets).nets["pb"]) for shape, _ in species]
+            pb_static, pb_params = tuple(g for g, _ in split), tuple(p for _, p in split)
+    return pp_static, pp_params, pb_static, pb_params
+
+
+def _pair_nets(a: tuple, b: tuple, nets):
+    """pp nets of a species pair: trained for two copies of one shape at one size."""
+    if a != b:
+        raise ValueError(
+            f"no pair nets for {a[0].name} (d_eq {a[1]:g}) against {b[0].name} (d_eq {b[1]:g}): "
+            "the nets are trained for two copies of one shape at one size; use backend='exact' "
+            "for scenes of several shapes or sizes")
+    return _shape_nets(a[0], nets)
+
+
+def _shape_nets(shape: Shape, nets):
+    """The nets of a shape: from `nets` (a ContactNets or a list of them) or shipped ones."""
     from ..nets import ContactNets, pretrained
     from ..nets.bundle import pretrained_for
 
-    shapes = {g.shape.hash for g in scene.groups if g.shape is not None}
-    if len(shapes) > 1 or any(g.shape is None for g in scene.groups):
-        raise ValueError("the neural backend takes one mesh shape per scene for now (nets per "
-                         "shape pair are not implemented): use one shape")
-    if len({g.d_eq for g in scene.groups}) > 1:
-        raise ValueError("pair nets are trained for equal sizes: use one d_eq per scene")
-    shape = scene.groups[0].shape
-    if not need_nets:
-        return None
-    if nets is None:
-        name = pretrained_for(shape)
-        if name is None:
-            raise ValueError(f"no nets for shape {shape.name} ({shape.hash}): pass nets= "
-                             "(train them with `jaxdem train`)")
-        nets = pretrained(name)
-    if not isinstance(nets, ContactNets):
-        raise ValueError("nets= must be a ContactNets bundle")
-    nets.check_shape(shape)
-    return nets
+    given = [nets] if isinstance(nets, ContactNets) else list(nets or [])
+    if not all(isinstance(x, ContactNets) for x in given):
+        raise ValueError("nets= must be a ContactNets bundle or a list of them")
+    for x in given:
+        if x.shape_hash == shape.hash:
+            return x
+    if given and len(given) == 1:
+        given[0].check_shape(shape)  # names both hashes
+    name = pretrained_for(shape)
+    if name is None:
+        raise ValueError(f"no nets for shape {shape.name} ({shape.hash}): pass nets= "
+                         "(train them with `jaxdem train`)")
+    return pretrained(name)

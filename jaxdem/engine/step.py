@@ -58,26 +58,46 @@ def _store_history(n: int, slots: int, i: Array, j: Array, ft: Array, live: Arra
     return hist_j[:n], hist_f[:n], dropped
 
 
-def pair_forces(model: Model, state: State, idx: Array, omega: Array, capacity: int):
-    """Forces and torques (N, 3) of all particle-particle contacts, new history and counts."""
+def _pair_geometry(model: Model, state: State, i: Array, j: Array, cand: Array, caps):
+    """Backend fields of the slots (P,) with the normal from i to j, and buffer needs.
+    The object of a pair is its lower species (kinds are (a <= b)); swapped slots flip the normal."""
+    if model.pp_backend == "sphere":
+        g = sphere.sphere_pair(state.x[i], state.x[j], 0.5 * model.d_eq[i], 0.5 * model.d_eq[j])
+        g["flag"] = g["flag"] & cand
+        return g, {}
+    swap = model.species[i] > model.species[j]
+    a, b = jnp.where(swap, j, i), jnp.where(swap, i, j)
+    table = jnp.asarray(model.pp_static[0], jnp.int32)
+    kind = table[model.species[a], model.species[b]]
+    xa, qa, xb, qb, da = state.x[a], state.q[a], state.x[b], state.q[b], model.d_eq[a]
+    need = {}
+    if model.pp_backend == "neural":
+        g = None
+        for k, graphdef in enumerate(model.pp_static[1]):
+            gk, nc, nk = neural.pair_kind(graphdef, model.pp_params[k], xa, qa, xb, qb, da,
+                                          cand & (kind == k), caps[:2])
+            g = gk if g is None else {f: jnp.where(
+                (kind == k).reshape(kind.shape + (1,) * (v.ndim - 1)), v, g[f]) for f, v in gk.items()}
+            need = {"candidates": jnp.maximum(need.get("candidates", 0), nc),
+                    "contacts": jnp.maximum(need.get("contacts", 0), nk)}
+    elif model.pp_backend == "exact":
+        g = exact.pair_geometry(model.pp_static[1:], xa, qa, xb, qb, da, kind, cand)
+    else:
+        raise ValueError(f"unknown particle-particle backend {model.pp_backend!r}")
+    g["normal"] = jnp.where(swap[:, None], -g["normal"], g["normal"])
+    return g, need
+
+
+def pair_forces(model: Model, state: State, idx: Array, omega: Array, caps):
+    """Forces and torques (N, 3) of all particle-particle contacts, new history and diagnostics."""
     n = model.n
     i, j = idx[0], idx[1]
     valid = (i < n) & (j < n)
     i, j = jnp.where(valid, i, 0), jnp.where(valid, j, 0)
     xi, xj = state.x[i], state.x[j]
-    cand = valid & (jnp.linalg.norm(xj - xi, axis=-1) < model.r_bound[i] + model.r_bound[j])
-    if model.pp_backend == "sphere":
-        g = sphere.sphere_pair(xi, xj, 0.5 * model.d_eq[i], 0.5 * model.d_eq[j])
-        g["flag"] = g["flag"] & cand
-        count = jnp.sum(g["flag"])
-    elif model.pp_backend == "neural":
-        g, count = neural.pair_geometry(model.pp_static, model.pp_params, xi, state.q[i], xj,
-                                        state.q[j], model.d_eq[i], cand, capacity)
-    elif model.pp_backend == "exact":
-        g, count = exact.pair_geometry(*model.pp_static, xi, state.q[i], xj, state.q[j],
-                                       model.d_eq[i], cand)
-    else:
-        raise ValueError(f"unknown particle-particle backend {model.pp_backend!r}")
+    dist = jnp.linalg.norm(xj - xi, axis=-1)
+    cand = valid & (dist < model.r_bound[i] + model.r_bound[j])
+    g, need = _pair_geometry(model, state, i, j, cand, caps)
     live = g["flag"]
     vol, area = jnp.where(live, g["volume"], 0.0), jnp.where(live, g["area"], 0.0)
     nrm, c = g["normal"], g["point"]
@@ -91,23 +111,48 @@ def pair_forces(model: Model, state: State, idx: Array, omega: Array, capacity: 
     force = jnp.zeros((n, 3), f.dtype).at[j].add(f).at[i].add(-f)
     torque = jnp.zeros((n, 3), f.dtype).at[j].add(jnp.cross(rj, f)).at[i].add(jnp.cross(ri, -f))
     hist_j, hist_f, dropped = _store_history(n, model.history_slots, i, j, ft, live)
-    elastic = 0.5 * model.kn * jnp.sum(vol ** 2)  # potential of the volume law, w = kn V^2 / 2
-    deep = jnp.sum(cand & (jnp.linalg.norm(xj - xi, axis=-1) < model.r_trained[i] + model.r_trained[j]))
-    return force, torque, hist_j, hist_f, count, dropped, elastic, deep
+    diag = {"contacts_pp": jnp.sum(live), "history_dropped": dropped,
+            "elastic": 0.5 * model.kn * jnp.sum(vol ** 2),  # potential of the volume law
+            "out_of_range": jnp.sum(cand & (dist < model.r_trained[i] + model.r_trained[j])),
+            **{f"need_{k}": v for k, v in need.items()}}
+    return force, torque, hist_j, hist_f, diag
 
 
-def wall_forces(model: Model, state: State, omega: Array):
-    """Forces and torques on particles from all walls, the reaction on each wall, new history."""
-    x, wx, wn = state.x[:, None, :], state.wall_x[None], model.wall_normal[None]
+def _wall_geometry(model: Model, state: State, caps):
+    """Backend fields of all particle-wall entries, flattened to (N W,), and buffer needs."""
+    n, w = model.n, model.n_walls
+    x = jnp.repeat(state.x, w, axis=0)
+    q = jnp.repeat(state.q, w, axis=0)
+    d = jnp.repeat(model.d_eq, w)
+    wx, wn = jnp.tile(state.wall_x, (n, 1)), jnp.tile(model.wall_normal, (n, 1))
     if model.pb_backend == "sphere":
-        g = sphere.sphere_plane(x, 0.5 * model.d_eq[:, None], wx, wn)
-    elif model.pb_backend == "neural":
-        g = neural.plane_geometry(model.pb_static, model.pb_params, x, state.q[:, None, :],
-                                  model.d_eq[:, None], wx, wn)
-    elif model.pb_backend == "exact":
-        g = exact.plane_geometry(*model.pb_static, x, state.q[:, None, :], model.d_eq[:, None], wx, wn)
-    else:
-        raise ValueError(f"unknown particle-wall backend {model.pb_backend!r}")
+        return sphere.sphere_plane(x, 0.5 * d, wx, wn), {}
+    dist = jnp.sum((x - wx) * wn, -1)
+    on = jnp.tile(state.wall_on, n) > 0
+    cand = on & (dist < jnp.repeat(model.r_bound, w))
+    species = jnp.repeat(model.species, w)
+    g, need = None, jnp.zeros((), jnp.int32)
+    for s, static in enumerate(model.pb_static):
+        mask = cand & (species == s)
+        if model.pb_backend == "neural":
+            gs, cnt = neural.plane_geometry(static, model.pb_params[s], x, q, d, wx, wn, mask, caps[2])
+        elif model.pb_backend == "exact":
+            gs, cnt = exact.plane_geometry(static, x, q, d, wx, wn, mask, caps[2])
+        else:
+            raise ValueError(f"unknown particle-wall backend {model.pb_backend!r}")
+        g = gs if g is None else {f: jnp.where(
+            mask.reshape(mask.shape + (1,) * (v.ndim - 1)), v, g[f]) for f, v in gs.items()}
+        need = jnp.maximum(need, cnt)
+    g["normal"] = -wn
+    return g, {"walls": need}
+
+
+def wall_forces(model: Model, state: State, omega: Array, caps):
+    """Forces and torques on particles from all walls, the reaction on each wall, new history."""
+    n, w = model.n, model.n_walls
+    g, need = _wall_geometry(model, state, caps)
+    g = {k: v.reshape((n, w) + v.shape[1:]) for k, v in g.items()}
+    x = state.x[:, None, :]
     live = g["flag"] & (state.wall_on[None] > 0)
     vol, area = jnp.where(live, g["volume"], 0.0), jnp.where(live, g["area"], 0.0)
     nrm = g["normal"]  # particle -> wall
@@ -117,33 +162,37 @@ def wall_forces(model: Model, state: State, omega: Array):
     v_t = v_rel - jnp.sum(v_rel * nrm, -1, keepdims=True) * nrm
     ft = jnp.where(live[..., None], tangential(state.hist_w, nrm, v_t, area, fn, model), 0.0)
     f = -fn[..., None] * nrm + ft  # on the particle
-    elastic = 0.5 * model.kn * jnp.sum(vol ** 2)
-    deep = jnp.sum((jnp.sum((state.x[:, None, :] - wx) * wn, -1) < model.r_trained[:, None])
-                   & (state.wall_on[None] > 0))
-    return f.sum(1), jnp.cross(r, f).sum(1), -f.sum(0), ft, jnp.sum(live), elastic, deep
+    deep = (jnp.sum((x - state.wall_x[None]) * model.wall_normal[None], -1) < model.r_trained[:, None])
+    diag = {"contacts_pb": jnp.sum(live), "elastic": 0.5 * model.kn * jnp.sum(vol ** 2),
+            "out_of_range": jnp.sum(deep & (state.wall_on[None] > 0)),
+            **{f"need_{k}": v for k, v in need.items()}}
+    return f.sum(1), jnp.cross(r, f).sum(1), -f.sum(0), ft, diag
 
 
-def evaluate(model: Model, state: State, nbrs, capacity: int) -> State:
-    """Forces at the current configuration (velocities as stored) into `state`."""
+def evaluate(model: Model, state: State, nbrs, caps) -> State:
+    """Forces at the current configuration (velocities as stored) into `state`; `caps` are the
+    buffer capacities (candidates, contacts, walls)."""
     omega = angular_velocity(state.q, state.pi, model.inertia)
     force = jnp.broadcast_to(model.mass[:, None] * model.gravity, state.x.shape)
     torque = jnp.zeros_like(state.x)
-    stats = dict(state.stats)
-    stats["elastic"] = jnp.zeros((), state.x.dtype)
-    stats["out_of_range"] = jnp.zeros((), jnp.int32)
+    stats = {k: jnp.zeros_like(v) for k, v in state.stats.items()}
     new = {}
+
+    def add(diag):
+        for k, v in diag.items():
+            v = v.astype(stats[k].dtype)
+            stats[k] = jnp.maximum(stats[k], v) if k.startswith("need_") else stats[k] + v
+
     if model.pp_backend is not None:
-        f, t, hj, hf, count, dropped, e, deep = pair_forces(model, state, nbrs.idx, omega, capacity)
+        f, t, hj, hf, diag = pair_forces(model, state, nbrs.idx, omega, caps)
         force, torque = force + f, torque + t
         new.update(hist_j=hj, hist_f=hf)
-        stats.update(contacts_pp=count.astype(jnp.int32), history_dropped=dropped.astype(jnp.int32),
-                     elastic=stats["elastic"] + e, out_of_range=deep.astype(jnp.int32))
+        add(diag)
     if model.pb_backend is not None and model.n_walls:
-        f, t, wf, hw, count, e, deep = wall_forces(model, state, omega)
+        f, t, wf, hw, diag = wall_forces(model, state, omega, caps)
         force, torque = force + f, torque + t
         new.update(hist_w=hw, wall_force=wf)
-        stats.update(contacts_pb=count.astype(jnp.int32), elastic=stats["elastic"] + e,
-                     out_of_range=stats["out_of_range"] + deep.astype(jnp.int32))
+        add(diag)
     force = cundall_damping(force, state.v, model.damping)
     torque = cundall_damping(torque, omega, model.damping)
     return state.replace(force=force, torque=torque, stats=stats, **new)
@@ -158,7 +207,7 @@ def servo(model: Model, state: State) -> Array:
     return jnp.where(on[:, None], speed[:, None] * model.wall_normal, state.wall_v)
 
 
-def step(model: Model, state: State, nbrs, capacity: int = 0):
+def step(model: Model, state: State, nbrs, caps=(0, 0, 0)):
     """Advance one time step; returns the new state and the updated neighbour list."""
     h = model.dt
     if model.n_walls:
@@ -171,7 +220,7 @@ def step(model: Model, state: State, nbrs, capacity: int = 0):
     state = state.replace(x=x, q=q, v=v, pi=pi, wall_x=state.wall_x + h * state.wall_v)
     if model.pp_backend is not None:
         nbrs = nbrs.update(x)
-    state = evaluate(model, state, nbrs, capacity)
+    state = evaluate(model, state, nbrs, caps)
     v = state.v + 0.5 * h * state.force / m
     pi = state.pi + 0.5 * h * to_body(state.q, state.torque)
     return state.replace(v=v, pi=pi, t=state.t + h, step=state.step + 1), nbrs
