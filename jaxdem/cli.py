@@ -110,7 +110,32 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--steps", type=_positive("--steps"), default=20_000)
     r.add_argument("--dt", type=float, default=1e-5)
     r.add_argument("--seed", type=int, default=0)
+    b = sub.add_parser("bench", help="measure speed")
+    b.add_argument("what", choices=["cundall"],
+                   help="cundall: steps x particles / second on a cached dense packing of sand grains")
+    b.add_argument("--backend", choices=["neural", "exact"], default="neural")
+    b.add_argument("--n", type=_positive("--n"), default=2400)
+    b.add_argument("--vertices", type=_positive("--vertices"), default=400)
+    b.add_argument("--steps", type=_positive("--steps"), default=100)
+    b.add_argument("--threads", type=_positive("--threads"), default=None,
+                   help="cores to use (default: all); the exact backend's worker processes too")
+    b.add_argument("--json", action="store_true")
     return parser
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from .bench import cundall, limit_threads
+
+    limit_threads(args.threads)
+    m = cundall(args.backend, n=args.n, vertices=args.vertices, steps=args.steps,
+                threads=args.threads)
+    if args.json:
+        print(json.dumps(m))
+    else:
+        print(f"{m['backend']}: {m['n']} grains x {m['steps']} steps in {m['seconds']:.2f} s "
+              f"(compile {m['compile_seconds']:.1f} s) on {m['threads']} threads: Cundall number "
+              f"{m['cundall']:.3g}; {m['contacts_per_particle']:.2f} contacts per particle")
+    return 0
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -218,7 +243,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS = {"dataset": cmd_dataset, "train": cmd_train, "evaluate": cmd_evaluate, "run": cmd_run}
+COMMANDS = {"dataset": cmd_dataset, "train": cmd_train, "evaluate": cmd_evaluate, "run": cmd_run,
+            "bench": cmd_bench}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

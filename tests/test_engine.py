@@ -132,12 +132,12 @@ def test_neighbour_overflow_is_reallocated_and_rerun():
         return Simulation(sc, dt=2e-5)
     logs = []
     sim = build()
-    sim.nbrs = sim._nbr_fn.allocate(sim.state.x)  # no spare capacity: apart, there are no pairs
+    sim.nbrs = sim.allocate_neighbours(sim.state.x, 0)  # no spare capacity: apart, there are no pairs
     assert sim.nbrs.idx.shape[1] == 0
     sim.run(3000, chunk=1000, log=logs.append)
     assert any("overflowed" in m for m in logs)
     ref = build()
-    ref.nbrs = ref._nbr_fn.allocate(ref.state.x, extra_capacity=4000)
+    ref.nbrs = ref.allocate_neighbours(ref.state.x, 4000)
     ref.run(3000, chunk=1000, log=logs.append)
     np.testing.assert_allclose(np.asarray(sim.state.x), np.asarray(ref.state.x), atol=1e-12)
 
@@ -239,9 +239,9 @@ def test_step_vmaps_over_a_batch_of_scenes():
         sc.add_spheres(D, [[0, 0, 0.55 * D], [0.3 * D, 0, 1.7 * D]], velocities=[0.02 * k, 0, -0.1])
         sc.add_wall((0, 0, 0), (0, 0, 1))
         sims.append(Simulation(sc, dt=2e-5))
-    model, fn = sims[0].model, sims[0]._nbr_fn
-    for s in sims:  # one neighbour function (and capacity) for the whole batch
-        s.nbrs = fn.allocate(s.state.x, extra_capacity=2)
+    model = sims[0].model
+    for s in sims:  # one neighbour list (same start positions) for the whole batch
+        s.nbrs = sims[0].nbrs
     stack = lambda *a: jax.numpy.stack(a)  # noqa: E731
     states = jax.tree.map(stack, *[s.state for s in sims])
     nbrs = jax.tree.map(stack, *[s.nbrs for s in sims])

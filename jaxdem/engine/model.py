@@ -29,7 +29,7 @@ def _pytree(data: tuple[str, ...]):
 
 
 @_pytree(data=("species", "mass", "inertia", "d_eq", "r_bound", "r_trained", "kn", "kt", "mu", "damping", "gravity",
-               "dt", "wall_normal", "servo_stress", "servo_area", "servo_gain", "pp_params",
+               "dt", "wall_normal", "servo_stress", "servo_area", "servo_span", "servo_gain", "domain_lo", "pp_params",
                "pb_params"))
 @dataclass(frozen=True)
 class Model:
@@ -50,8 +50,10 @@ class Model:
     dt: Array
     wall_normal: Array  # (W, 3) unit normals pointing into the domain
     servo_stress: Array  # (W,) target compressive stress (Pa) of servo walls; NaN: prescribed motion
-    servo_area: Array  # (W,) area the servo stress acts on (m^2)
+    servo_area: Array  # (W,) area the servo stress acts on (m^2), unless servo_span is set
+    servo_span: Array  # (W, 4) int32: walls (a, b, c, d) with area |ab| |cd| (a box face); -1: none
     servo_gain: Array  # (W,) wall speed per unit stress error (m / (s Pa))
+    domain_lo: Array  # (3,) origin of the neighbour-list cell box (positions are shifted by it)
     pp_params: Any = None  # backend parameters (e.g. the nets' weights), a pytree
     pb_params: Any = None
     pp_backend: str | None = None  # "sphere" | "neural" | None

@@ -18,8 +18,9 @@ or a runaway velocity.
 from __future__ import annotations
 
 import math
+import time
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import jax
 import jax.numpy as jnp
@@ -81,10 +82,11 @@ class Scene:
         return self._add(shape, d_eq, positions, quats, velocities, omegas, density)
 
     def add_wall(self, point, normal, velocity=(0.0, 0.0, 0.0), servo_stress: float | None = None,
-                 servo_area: float = 1.0, servo_gain: float = 0.0) -> "Scene":
+                 servo_area: float = 1.0, servo_gain: float = 0.0, servo_span=None) -> "Scene":
         """Plane wall through `point`; `normal` points into the domain (the particles' side).
         With `servo_stress` (Pa) the wall moves along its normal to hold that compressive stress
-        over `servo_area`, at `servo_gain` m/s per Pa of error; otherwise at `velocity`."""
+        at `servo_gain` m/s per Pa of error, over `servo_area` or, with `servo_span` = wall
+        indices (a, b, c, d), over the face |ab| x |cd| as the walls move; else at `velocity`."""
         n = np.asarray(normal, float)
         if np.linalg.norm(n) == 0:
             raise ValueError("a wall normal must be non-zero")
@@ -92,18 +94,29 @@ class Scene:
             raise ValueError("a servo wall needs servo_area > 0 and servo_gain > 0")
         servo = (np.nan if servo_stress is None else float(servo_stress), float(servo_area),
                  float(servo_gain))
+        span = (-1, -1, -1, -1) if servo_span is None else tuple(int(k) for k in servo_span)
         self.walls.append((np.asarray(point, float), n / np.linalg.norm(n),
-                           np.asarray(velocity, float), servo))
+                           np.asarray(velocity, float), servo, span))
         return self
 
-    def add_box(self, lo, hi, top: bool = False) -> "Scene":
-        """Walls on the faces of the box [lo, hi] facing inwards (no top unless `top`)."""
+    def add_box(self, lo, hi, top: bool = False, servo_stress: float | None = None,
+                servo_gain: float = 0.0) -> "Scene":
+        """Walls on the faces of the box [lo, hi] facing inwards (no top unless `top`), in the
+        order x-, x+, y-, y+, z-, z+. With `servo_stress` every wall but the floor is a servo
+        wall holding that stress over its current face (needs `top`; a triaxial cell)."""
         lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+        if servo_stress is not None and not top:
+            raise ValueError("a servo box needs its top wall: add_box(..., top=True)")
+        first = len(self.walls)
         for a in range(3):
             e = np.eye(3)[a]
-            self.add_wall(lo, e)
-            if a < 2 or top:
-                self.add_wall(hi, -e)
+            for k, (point, normal) in enumerate(((lo, e), (hi, -e))):
+                if a == 2 and k == 1 and not top:
+                    continue
+                others = [first + 2 * b + c for b in range(3) if b != a for c in (0, 1)]
+                on = servo_stress is not None and not (a == 2 and k == 0)
+                self.add_wall(point, normal, servo_stress=servo_stress if on else None,
+                              servo_gain=servo_gain if on else 0.0, servo_span=others if on else None)
         return self
 
     @property
@@ -166,6 +179,7 @@ class Simulation:
                           f"(2 sqrt(m/k) at 5 % overlap): the run may blow up; reduce dt",
                           stacklevel=2)
         self._chunks: dict = {}
+        self.compile_seconds = 0.0  # spent compiling chunk runners so far
 
     # ---- construction -------------------------------------------------------------------
     def _build(self, scene: Scene, dt: float, backend: str, nets, workers: int) -> tuple[Model, State]:
@@ -194,6 +208,7 @@ class Simulation:
         walls = scene.walls
         wall_n = f(np.array([w[1] for w in walls]).reshape(-1, 3))
         servo = np.array([w[3] for w in walls]).reshape(-1, 3)
+        span = np.array([w[4] for w in walls], np.int32).reshape(-1, 4)
         if pp != "neural" and pb != "neural":
             r_trained = np.zeros_like(r_trained)  # only the nets have a training range
         model = Model(species=jnp.asarray(rep(group_species), jnp.int32), mass=f(mass),
@@ -201,7 +216,8 @@ class Simulation:
                       kn=f(scene.kn), kt=f(scene.kt), mu=f(scene.mu), damping=f(scene.damping),
                       gravity=f(scene.gravity), dt=f(dt), wall_normal=wall_n,
                       servo_stress=f(servo[:, 0]), servo_area=f(servo[:, 1]),
-                      servo_gain=f(servo[:, 2]),
+                      servo_span=jnp.asarray(span, jnp.int32), servo_gain=f(servo[:, 2]),
+                      domain_lo=f(np.zeros(3)),
                       pp_params=pp_params, pb_params=pb_params, pp_backend=pp, pb_backend=pb,
                       pp_static=pp_static, pb_static=pb_static)
         x = np.concatenate([g.x for g in scene.groups])
@@ -213,19 +229,33 @@ class Simulation:
                             f(np.array([w_[2] for w_ in walls]).reshape(-1, 3)), model.history_slots)
         return model, state
 
-    def _neighbours(self):
+    def _neighbours(self, extents=None):
+        """jax-md neighbour function on a cell list over the domain box (particle extents plus
+        a margin; positions are shifted by the box origin), and an allocated list."""
         from jax_md import partition, space
 
         if self.model.pp_backend is None:
             return None, None
-        disp, _ = space.free()
+        x = np.asarray(self.state.x) if extents is None else extents
         cutoff = 2 * float(np.max(np.asarray(self.model.r_bound))) + self.skin
-        # all-pairs rebuilds (no cell list: free space has no box); rebuilt only when a particle
-        # has moved half the skin, the check itself is O(N)
-        fn = partition.neighbor_list(disp, jnp.ones(3), cutoff, dr_threshold=self.skin,
-                                     capacity_multiplier=1.5, disable_cell_list=True,
+        lo, hi = x.min(0), x.max(0)
+        margin = 0.25 * (hi - lo) + 4 * cutoff
+        self.domain = (lo - margin, hi + margin)
+        self.model = replace(self.model, domain_lo=jnp.asarray(self.domain[0], self.dtype))
+        disp, _ = space.free()
+        # rebuilt only when a particle has moved half the skin; the check itself is O(N)
+        fn = partition.neighbor_list(disp, jnp.asarray(self.domain[1] - self.domain[0]), cutoff,
+                                     dr_threshold=self.skin, capacity_multiplier=1.5,
                                      format=partition.NeighborListFormat.OrderedSparse)
-        return fn, _allocate(fn, self.state.x, self.model.n)
+        self._nbr_fn = fn
+        return fn, self.allocate_neighbours(self.state.x, self.model.n)
+
+    def allocate_neighbours(self, x, extra: int):
+        """A neighbour list of positions x with at least `extra` spare pair slots."""
+        return _allocate(self._nbr_fn, x - self.model.domain_lo, extra)
+
+    def _inside(self, x: np.ndarray) -> bool:
+        return bool(np.all((x >= self.domain[0]) & (x < self.domain[1])))
 
     @property
     def caps(self) -> tuple[int, int, int]:
@@ -241,7 +271,8 @@ class Simulation:
 
     # ---- running ----------------------------------------------------------------------------
     def _chunk_fn(self, steps: int):
-        key = (steps, self.caps)
+        key = (steps, self.caps, jax.tree.structure(self.nbrs),
+               None if self.nbrs is None else self.nbrs.idx.shape)
         if key not in self._chunks:
             cap = self.caps
 
@@ -260,8 +291,17 @@ class Simulation:
                     return (s, nb), out
                 return jax.lax.scan(body, (state, nbrs), None, length=steps)
 
-            self._chunks[key] = jax.jit(run)
+            t0 = time.perf_counter()
+            self._chunks[key] = jax.jit(run).lower(self.model, self.state, self.nbrs).compile()
+            self.compile_seconds += time.perf_counter() - t0
         return self._chunks[key]
+
+    def compile(self, chunk: int) -> float:
+        """Compile the runner for chunks of `chunk` steps now (ahead of time); returns seconds."""
+        before = self.compile_seconds
+        with jax.enable_x64(self.dtype == jnp.float64):
+            self._chunk_fn(chunk)
+        return self.compile_seconds - before
 
     def run(self, steps: int, chunk: int = 1000, progress: bool = False, log=print) -> dict:
         """Advance `steps` steps in chunks; returns per-step series (energy terms, contact counts,
@@ -275,14 +315,22 @@ class Simulation:
             while done < steps:
                 k = min(chunk, steps - done)
                 (state, nbrs), out = self._chunk_fn(k)(self.model, self.state, self.nbrs)
+                if self.nbrs is not None and not self._inside(np.asarray(state.x)):
+                    ext = np.concatenate([np.asarray(self.state.x), np.asarray(state.x)])
+                    ext = ext[np.isfinite(ext).all(1)]
+                    self._nbr_fn, self.nbrs = self._neighbours(ext)
+                    log(f"particles left the neighbour-list domain in the chunk from step "
+                        f"{int(self.state.step)}: domain now {np.round(self.domain, 4).tolist()}, "
+                        "rerunning the chunk")
+                    continue
                 if self.nbrs is not None and bool(nbrs.did_buffer_overflow):
                     cap = int(self.nbrs.idx.shape[1])
                     reruns += 1
                     if reruns > 20:
                         raise SimulationError(f"the neighbour list still overflows at capacity {cap}")
+                    self.nbrs = self.allocate_neighbours(self.state.x, cap + self.model.n)
                     log(f"neighbour list overflowed in the chunk from step {int(self.state.step)}: "
-                        f"capacity {cap} -> {2 * cap + self.model.n}, rerunning the chunk")
-                    self.nbrs = _allocate(self._nbr_fn, self.state.x, cap + self.model.n)
+                        f"capacity {cap} -> {int(self.nbrs.idx.shape[1])}, rerunning the chunk")
                     continue
                 over = {k: int(np.max(out[f"need_{k}"])) for k in self.capacity
                         if int(np.max(out[f"need_{k}"])) > self.capacity[k]}
@@ -314,6 +362,34 @@ class Simulation:
             raise ValueError(f"no wall {k}: the scene has {self.model.n_walls}")
         self.state = self.state.replace(wall_on=self.state.wall_on.at[k].set(0.0),
                                         wall_force=self.state.wall_force.at[k].set(0.0))
+
+    def set_wall(self, k: int, velocity=None, servo_stress: float | None = None,
+                 servo_gain: float | None = None) -> None:
+        """Switch wall k between stages (no recompile): to a prescribed `velocity`, or to a servo
+        holding `servo_stress` (optionally with a new gain). E.g. a triaxial test's shear stage:
+        the top wall moves at a constant speed while the lateral walls keep their servo."""
+        if not 0 <= k < self.model.n_walls:
+            raise ValueError(f"no wall {k}: the scene has {self.model.n_walls}")
+        if (velocity is None) == (servo_stress is None):
+            raise ValueError("give either velocity= or servo_stress=")
+        m, s = self.model, self.state
+        with jax.enable_x64(self.dtype == jnp.float64):
+            if velocity is not None:
+                self.model = replace(m, servo_stress=m.servo_stress.at[k].set(jnp.nan))
+                self.state = s.replace(wall_v=s.wall_v.at[k].set(jnp.asarray(velocity, s.wall_v.dtype)))
+            else:
+                gain = m.servo_gain[k] if servo_gain is None else servo_gain
+                if not gain > 0:
+                    raise ValueError("a servo wall needs servo_gain > 0")
+                self.model = replace(m, servo_stress=m.servo_stress.at[k].set(servo_stress),
+                                     servo_gain=m.servo_gain.at[k].set(gain))
+
+    def wall_stress(self) -> np.ndarray:
+        """(W,) compressive stress on each wall at the last evaluation (Pa)."""
+        from .step import wall_stress
+
+        with jax.enable_x64(self.dtype == jnp.float64):
+            return np.asarray(wall_stress(self.model, self.state))
 
     # ---- checkpoints --------------------------------------------------------------------------
     def save(self, path) -> None:
@@ -351,8 +427,8 @@ class Simulation:
             self.state = ocp.StandardCheckpointer().restore(path / "state", self.state)
             self.capacity = dict(meta["capacity"])
             if self.nbrs is not None:
-                base = int(_allocate(self._nbr_fn, self.state.x, 0).idx.shape[1])
-                self.nbrs = _allocate(self._nbr_fn, self.state.x, max(0, meta["neighbour_capacity"] - base))
+                base = int(self.allocate_neighbours(self.state.x, 0).idx.shape[1])
+                self.nbrs = self.allocate_neighbours(self.state.x, meta["neighbour_capacity"] - base)
 
     def _check(self, state: State, out: dict) -> None:
         ok = np.asarray(out["ok"])
@@ -383,10 +459,13 @@ def _bucket(n: int) -> int:
 
 
 def _allocate(fn, x, extra: int):
-    """jax-md allocation; its int64 -> int32 scatter under x64 warns upstream, harmlessly."""
+    """jax-md allocation with at least `extra` pair slots beyond 1.5 x the current pairs (its
+    sparse formats count extra capacity per particle); its int64 -> int32 scatter under x64
+    warns upstream, harmlessly."""
+    per = max(0, -(-int(extra) // x.shape[0]))
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message="scatter inputs have incompatible types")
-        return fn.allocate(x, extra_capacity=extra)
+        return fn.allocate(x, extra_capacity=per)
 
 
 def _species(scene: Scene) -> tuple[list[tuple[Shape | None, float]], list[int]]:

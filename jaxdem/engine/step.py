@@ -198,12 +198,25 @@ def evaluate(model: Model, state: State, nbrs, caps) -> State:
     return state.replace(force=force, torque=torque, stats=stats, **new)
 
 
+def servo_area(model: Model, state: State) -> Array:
+    """(W,) areas the servo stresses act on: fixed, or a box face's current side lengths (the
+    separations of the wall pairs in servo_span), so the stress stays right as the box deforms."""
+    sp = jnp.maximum(model.servo_span, 0)
+    sep = lambda a, b: jnp.abs(jnp.sum((state.wall_x[a] - state.wall_x[b]) * model.wall_normal[a], -1))  # noqa: E731
+    face = sep(sp[:, 0], sp[:, 1]) * sep(sp[:, 2], sp[:, 3])
+    return jnp.where(model.servo_span[:, 0] >= 0, face, model.servo_area)
+
+
+def wall_stress(model: Model, state: State) -> Array:
+    """(W,) compressive stress on each wall from the last evaluation's reaction (Pa)."""
+    return -jnp.sum(state.wall_force * model.wall_normal, -1) / servo_area(model, state)
+
+
 def servo(model: Model, state: State) -> Array:
     """Wall velocities: servo walls move along their normal at gain x (target - measured)
     compressive stress (measured from the last step's reaction); the others keep theirs."""
-    stress = -jnp.sum(state.wall_force * model.wall_normal, -1) / model.servo_area
     on = jnp.isfinite(model.servo_stress)
-    speed = model.servo_gain * (jnp.where(on, model.servo_stress, 0.0) - stress)
+    speed = model.servo_gain * (jnp.where(on, model.servo_stress, 0.0) - wall_stress(model, state))
     return jnp.where(on[:, None], speed[:, None] * model.wall_normal, state.wall_v)
 
 
@@ -219,7 +232,7 @@ def step(model: Model, state: State, nbrs, caps=(0, 0, 0)):
     q, pi = free_rotation(state.q, pi, model.inertia, h)
     state = state.replace(x=x, q=q, v=v, pi=pi, wall_x=state.wall_x + h * state.wall_v)
     if model.pp_backend is not None:
-        nbrs = nbrs.update(x)
+        nbrs = nbrs.update(x - model.domain_lo)
     state = evaluate(model, state, nbrs, caps)
     v = state.v + 0.5 * h * state.force / m
     pi = state.pi + 0.5 * h * to_body(state.q, state.torque)

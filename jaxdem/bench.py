@@ -1,0 +1,80 @@
+"""`jaxdem bench cundall`: the Cundall number (steps x particles / wall second) of one backend
+on a dense packed state of sand grains in a box (paper parameters: d_eq 0.01 m, kn 1e14,
+kt 1e5, mu 0.3, c 0.7, dt 1e-5 s). The state is made once and cached (`scenes/packed.py`).
+`seconds` counts the timed steps only; compilation is reported separately."""
+
+from __future__ import annotations
+
+import os
+import time
+
+
+def limit_threads(threads: int | None) -> None:
+    """Pin this process (and the XLA threads it will start) to `threads` cores; call before
+    JAX is imported. One thread also turns off XLA's multi-threaded Eigen kernels."""
+    if not threads:
+        return
+    cores = sorted(os.sched_getaffinity(0))
+    if threads > len(cores):
+        raise ValueError(f"--threads {threads}: only {len(cores)} cores are available")
+    os.sched_setaffinity(0, set(cores[:threads]))
+    if threads == 1:
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
+                                   " --xla_cpu_multi_thread_eigen=false").strip()
+
+
+def packed_simulation(backend: str, n: int, vertices: int, threads: int, dt: float = 1e-5):
+    """A Simulation of the cached packed state with `vertices`-vertex sand grains."""
+    import jax
+
+    from .engine.scene import Scene, Simulation
+    from .nets import pretrained
+    from .scenes.packed import packed_grains
+    from .shapes import sand
+
+    packed = packed_grains(n=n)
+    side = packed["side"]
+    shape = sand(vertices)
+    with jax.enable_x64(True):
+        sc = Scene(gravity=(0.0, 0.0, -9.81))
+        sc.add_box((0.0, 0.0, 0.0), (side, side, 10 * side))
+        sc.add_particles(shape, 0.01, packed["x"], packed["q"])
+        nets = None
+        if backend == "neural" and vertices != 400:
+            nets = retabled(pretrained("sand"), shape)
+        return Simulation(sc, dt=dt, backend=backend, nets=nets, workers=threads)
+
+
+def retabled(nets, shape):
+    """The shipped sand nets with their direction tables rebuilt from `shape` (the same grain at
+    another mesh resolution): a timing stand-in, since the nets' cost does not depend on the mesh."""
+    from .nets.bundle import ContactNets
+    from .nets.features import direction_table
+
+    table = direction_table(shape.vertices, shape.faces)
+    for net in nets.nets.values():
+        net.table_a.value = table
+    return ContactNets(shape, nets.nets, dict(nets.meta, retabled_for=shape.hash))
+
+
+def cundall(backend: str, n: int = 2400, vertices: int = 400, steps: int = 100,
+            threads: int | None = None) -> dict:
+    """Build, compile, then time `steps` steps in one chunk; returns the figures."""
+    import jax
+    import numpy as np
+
+    t0 = time.perf_counter()
+    sim = packed_simulation(backend, n, vertices, threads or len(os.sched_getaffinity(0)))
+    build = time.perf_counter() - t0
+    compile_s = sim.compile(steps)
+    t0 = time.perf_counter()
+    out = sim.run(steps, chunk=steps)
+    jax.block_until_ready(sim.state.x)
+    seconds = time.perf_counter() - t0
+    return {"backend": backend, "n": n, "vertices": vertices, "steps": steps,
+            "threads": threads or len(os.sched_getaffinity(0)), "seconds": seconds,
+            "cundall": steps * n / seconds, "compile_seconds": compile_s,
+            "build_seconds": build, "dt": float(sim.model.dt),
+            "contacts_per_particle": float(np.mean(out["contacts_pp"])) * 2 / n,
+            "wall_contacts": float(np.mean(out["contacts_pb"])),
+            "capacity": sim.capacity, "neighbour_slots": int(sim.nbrs.idx.shape[1])}

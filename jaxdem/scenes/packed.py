@@ -1,0 +1,92 @@
+"""A dense packed state of sand grains in a box, made once and cached: the benchmark's scene.
+
+Made in two stages, both with this engine: spheres of 1.1 d_eq rain into the box under gravity
+(analytic sphere backend, light damping, cheap), then sand grains with uniform random orientations replace them
+and settle under gravity with the shipped neural nets. Positions and quaternions are cached in
+an .npz keyed by every input (written atomically); the mesh resolution is not part of the key,
+so the 400- and 5000-vertex benchmarks share one packing of the same grain.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ..rotations import random_quaternions
+from ..shapes import sand
+
+VERSION = 1
+
+
+def cache_dir() -> Path:
+    """$JAXDEM_CACHE, else ~/.cache/jaxdem."""
+    return Path(os.environ.get("JAXDEM_CACHE", Path.home() / ".cache" / "jaxdem"))
+
+
+def _box_scene(side: float, height: float, damping: float = 0.7):
+    from ..engine.scene import Scene
+
+    sc = Scene(gravity=(0.0, 0.0, -9.81), damping=damping)
+    sc.add_box((0.0, 0.0, 0.0), (side, side, height))
+    return sc
+
+
+def _rain_spheres(n: int, d: float, side: float, rng: np.random.Generator, log) -> np.ndarray:
+    """Centres of n spheres of diameter d settled in a side x side box (sphere backend)."""
+    from ..engine.scene import Simulation
+
+    per = int(side / (1.05 * d))
+    k = np.arange(n)
+    lattice = np.c_[(k % per + 0.5), (k // per % per + 0.5), (k // per ** 2 + 0.5)] * 1.05 * d
+    lattice[:, :2] += rng.uniform(-0.02, 0.02, (n, 2)) * d
+    sc = _box_scene(side, 10 * side, damping=0.2)  # c = 0.7 would slow the free fall to 0.3 g
+    sc.add_spheres(d, lattice)
+    sim = Simulation(sc, dt=2e-5)
+    for _ in range(60):
+        out = sim.run(1000, chunk=1000, log=log)
+        if out["max_speed"][-1] < 0.02:
+            break
+    log(f"spheres settled: max speed {out['max_speed'][-1]:.2e} m/s at t = {float(sim.state.t):.3f} s")
+    return np.asarray(sim.state.x)
+
+
+def _settle_grains(x: np.ndarray, q: np.ndarray, d_eq: float, side: float, log) -> tuple:
+    """Grains at x, q settled under gravity with the shipped neural nets."""
+    from ..engine.scene import Simulation
+
+    sc = _box_scene(side, 10 * side)
+    sc.add_particles(sand(400), d_eq, x, q)
+    sim = Simulation(sc, dt=1e-5)
+    for _ in range(30):
+        out = sim.run(1000, chunk=1000, log=log)
+        log(f"grains: t = {float(sim.state.t):.3f} s, max speed {out['max_speed'][-1]:.2e} m/s, "
+            f"{out['contacts_pp'][-1] / len(x):.2f} contacts per grain")
+        if out["max_speed"][-1] < 0.02:
+            break
+    return np.asarray(sim.state.x), np.asarray(sim.state.q)
+
+
+def packed_grains(n: int = 2400, d_eq: float = 0.01, side: float = 0.1, seed: int = 0,
+                  log=print) -> dict:
+    """Positions (n, 3), quaternions (n, 4) and the box side of n settled sand grains."""
+    import jax
+
+    key = json.dumps({"n": n, "d_eq": d_eq, "side": side, "seed": seed, "version": VERSION},
+                     sort_keys=True)
+    path = cache_dir() / f"packed_{hashlib.sha1(key.encode()).hexdigest()[:12]}.npz"
+    if path.exists():
+        z = np.load(path)
+        return {"x": z["x"], "q": z["q"], "side": float(z["side"]), "path": str(path)}
+    rng = np.random.default_rng(seed)
+    with jax.enable_x64(True):
+        centres = _rain_spheres(n, 1.1 * d_eq, side, rng, log)
+        x, q = _settle_grains(centres, random_quaternions(rng, n), d_eq, side, log)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez(tmp, x=x, q=q, side=side, key=key)
+    os.replace(tmp, path)
+    return {"x": x, "q": q, "side": side, "path": str(path)}
