@@ -351,3 +351,26 @@ def test_neural_backend_names_a_missing_pair_kind():
     sc.add_particles(sand(400), 2 * D, [[3 * D, 0, 0]])
     with pytest.raises(ValueError, match="backend='exact'"):
         Simulation(sc, dt=1e-5)
+
+
+def test_triaxial_stress_path_isotropic_then_constant_axial_velocity():
+    """A servo box of 64 spheres: isotropic 100 kPa on every face (the fixed floor carries it by
+    equilibrium), then the top wall moves down at constant speed while the lateral servos keep
+    100 kPa and the axial stress rises."""
+    rng = np.random.default_rng(0)
+    g = np.stack(np.meshgrid(*[np.arange(4)] * 3, indexing="ij"), -1).reshape(-1, 3) * D + 0.5 * D
+    sc = Scene(gravity=(0, 0, 0), mu=0.3, damping=0.7)
+    sc.add_box((0, 0, 0), (4.3 * D,) * 3, top=True, servo_stress=1e5, servo_gain=2e-6)
+    sc.add_spheres(D, g + rng.uniform(-0.02, 0.02, g.shape) * D)
+    sim = Simulation(sc, dt=1e-5)
+    sim.run(10_000, chunk=2000)
+    np.testing.assert_allclose(sim.wall_stress(), 1e5, rtol=0.02)
+    sim.set_wall(5, velocity=(0, 0, -0.02))
+    axial = []
+    for _ in range(5):
+        sim.run(2000, chunk=2000)
+        s = sim.wall_stress()
+        np.testing.assert_allclose(s[:4], 1e5, rtol=0.03)
+        axial.append(s[5])
+    assert np.all(np.diff(axial) > 0) and axial[-1] > 1.5e5
+    assert float(sim.state.wall_v[5, 2]) == -0.02 and float(sim.state.wall_v[1, 0]) != 0

@@ -102,8 +102,9 @@ class Scene:
     def add_box(self, lo, hi, top: bool = False, servo_stress: float | None = None,
                 servo_gain: float = 0.0) -> "Scene":
         """Walls on the faces of the box [lo, hi] facing inwards (no top unless `top`), in the
-        order x-, x+, y-, y+, z-, z+. With `servo_stress` every wall but the floor is a servo
-        wall holding that stress over its current face (needs `top`; a triaxial cell)."""
+        order x-, x+, y-, y+, z-, z+. A closed box measures each wall's stress over its current
+        face. With `servo_stress` every wall but the floor is a servo wall holding that stress
+        (needs `top`; a triaxial cell)."""
         lo, hi = np.asarray(lo, float), np.asarray(hi, float)
         if servo_stress is not None and not top:
             raise ValueError("a servo box needs its top wall: add_box(..., top=True)")
@@ -116,7 +117,7 @@ class Scene:
                 others = [first + 2 * b + c for b in range(3) if b != a for c in (0, 1)]
                 on = servo_stress is not None and not (a == 2 and k == 0)
                 self.add_wall(point, normal, servo_stress=servo_stress if on else None,
-                              servo_gain=servo_gain if on else 0.0, servo_span=others if on else None)
+                              servo_gain=servo_gain if on else 0.0, servo_span=others if top else None)
         return self
 
     @property
