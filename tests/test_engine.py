@@ -271,17 +271,28 @@ def test_cli_drop_writes_metrics(backend, steps, tmp_path):
     assert 0.35 * D < min(m["z"]) and max(m["z"]) < 0.7 * D  # on the plane, not through it
 
 
-def test_contacts_beyond_the_nets_training_range_are_counted_and_reported():
-    """A soft, fast collision drives the grains' inner spheres into each other: every such
-    evaluation is counted and the run says so (the nets extrapolate there)."""
+def test_contacts_beyond_the_nets_training_range_are_counted_and_given_exact_geometry():
+    """A soft, fast collision drives the grains' inner spheres into each other. Every such
+    evaluation is counted and reported; the exact fallback resolves them (energy kept and the
+    state equal to an exact run's), while the nets alone (fallback=None) extrapolate badly."""
+    def collide(backend, fallback, logs):
+        sc = Scene(gravity=(0, 0, 0), kn=1e11, damping=0.0, kt=0.0)
+        sc.add_particles(sand(400), D, [[0, 0, 0], [1.0 * D, 0, 0]],
+                         velocities=[[2.0, 0, 0], [-2.0, 0, 0]])
+        sim = Simulation(sc, dt=1e-6, backend=backend, fallback=fallback)
+        out = sim.run(2000, chunk=1000, log=logs.append)
+        e = out["kinetic"] + out["elastic"]
+        return out["out_of_range"], np.max(np.abs(e / e[0] - 1)), np.asarray(sim.state.v[1])
+
     logs = []
-    sc = Scene(gravity=(0, 0, 0), kn=1e11, damping=0.0, kt=0.0)
-    sc.add_particles(sand(400), D, [[0, 0, 0], [1.0 * D, 0, 0]], velocities=[[2.0, 0, 0], [-2.0, 0, 0]])
-    sim = Simulation(sc, dt=1e-6)
-    out = sim.run(2000, chunk=1000, log=logs.append)
-    deep = out["out_of_range"]
+    deep, drift, v = collide("neural", "exact", logs)
     assert deep.sum() > 0 and deep[:50].sum() == 0  # none before the grains got close
-    assert any("beyond the nets' training range" in m for m in logs)
+    assert any("beyond the nets' training range" in m and "exact geometry" in m for m in logs)
+    _, drift_exact, v_exact = collide("exact", "exact", [])
+    assert drift < 5e-3 and drift_exact < 1e-4
+    np.testing.assert_allclose(v, v_exact, atol=0.01 * np.linalg.norm(v_exact))
+    _, drift_nets, _ = collide("neural", None, logs)
+    assert drift_nets > 10 * drift and "extrapolate" in logs[-1]
     gentle = Simulation(Scene(gravity=(0, 0, 0)).add_particles(
         sand(400), D, [[0, 0, 0], [1.0 * D, 0, 0]], velocities=[[0.05, 0, 0], [-0.05, 0, 0]]), dt=1e-5)
     assert gentle.run(2000, chunk=1000, log=logs.append)["out_of_range"].sum() == 0

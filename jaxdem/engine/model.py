@@ -56,10 +56,11 @@ class Model:
     domain_lo: Array  # (3,) origin of the neighbour-list cell box (positions are shifted by it)
     pp_params: Any = None  # backend parameters (e.g. the nets' weights), a pytree
     pb_params: Any = None
-    pp_backend: str | None = None  # "sphere" | "neural" | None
+    pp_backend: str | None = None  # "sphere" | "neural" | "exact" | None
     pb_backend: str | None = None
     pp_static: Any = None  # hashable constants: (kind table [a][b], per-kind nets or shapes)
     pb_static: Any = None  # per species: the nets' graph definition or the shape
+    fallback: str | None = None  # "exact": neural contacts beyond the training range get exact geometry
     history_slots: int = 12  # tangential springs kept per particle (partners j > i)
 
     @property

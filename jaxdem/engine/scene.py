@@ -135,15 +135,35 @@ def _masses(g: _Group) -> tuple[float, np.ndarray, float, float]:
             g.shape.r_bound * g.d_eq, INNER_FRACTION * g.shape.r_inner * g.d_eq)
 
 
-def critical_dt(model: Model, overlap: float = 0.05) -> float:
-    """Estimated critical step 2 sqrt(m / k) for the smallest particle, with k = dF/d(delta) of
-    two equal spheres of its size at an overlap of `overlap` d_eq (F = kn V A grows as delta^3,
-    so the estimate holds up to that overlap)."""
+def impact_overlap(model: Model, speed: float) -> float:
+    """Peak overlap depth / d of a head-on impact of two of the smallest particles (as equal
+    spheres) at `speed` each: kinetic energy of the reduced mass = the volume law's kn V^2 / 2,
+    with the lens volume V = pi delta^2 (3 d - delta) / 12."""
+    k = int(np.argmin(np.asarray(model.mass)))
+    d, m = float(model.d_eq[k]), float(model.mass[k])
+    v = math.sqrt(2 * 0.5 * (0.5 * m) * (2 * speed) ** 2 / float(model.kn))
+    lo, hi = 0.0, d
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if math.pi * mid ** 2 * (3 * d - mid) / 12 < v else (lo, mid)
+    return lo / d
+
+
+def critical_dt(model: Model, overlap: float = 0.05, speed: float | None = None) -> float:
+    """Estimated critical step 2 sqrt(m_eff / k) for the smallest particle: k = dF/d(delta) of
+    two equal spheres of its size at an overlap of `overlap` d_eq, or at the peak overlap of an
+    impact at `speed` if that is deeper (F = kn V A stiffens as delta^2); m_eff is the pair's
+    reduced mass m / 2 when the scene has pairs, else m."""
+    if speed is not None:
+        overlap = max(overlap, impact_overlap(model, speed))
     k = int(np.argmin(np.asarray(model.mass)))
     r = 0.5 * float(model.d_eq[k])
     delta = overlap * 2 * r
-    stiff = 1.5 * float(model.kn) * math.pi ** 2 * r ** 2 * delta ** 2
-    return 2.0 * math.sqrt(float(model.mass[k]) / stiff)
+    area = math.pi * (r * delta - delta ** 2 / 4)
+    vol = math.pi * delta ** 2 * (6 * r - delta) / 12
+    stiff = float(model.kn) * (area ** 2 + vol * math.pi * (r - delta / 2))
+    m = float(model.mass[k]) * (0.5 if model.pp_backend is not None else 1.0)
+    return 2.0 * math.sqrt(m / stiff)
 
 
 class SimulationError(RuntimeError):
@@ -155,15 +175,24 @@ class Simulation:
 
     def __init__(self, scene: Scene, dt: float, backend: str = "auto", nets=None,
                  skin: float | None = None, capacity: dict | None = None,
-                 max_speed: float = 100.0, workers: int = 2, dtype=jnp.float64):
+                 max_speed: float = 100.0, workers: int = 2, dtype=jnp.float64,
+                 fallback: str | None = "exact"):
         """backend: "auto" (spheres: sphere; meshes: neural), "neural" or "exact" (meshes).
+        fallback: "exact" gives neural contacts beyond the nets' training range (inner spheres
+        overlapping, or a wall closer than the inner sphere) exact geometry (pairs: manifold3d
+        through a callback, only in steps that have such contacts; walls: mesh clipping); None
+        leaves them to the nets (counted and reported) and keeps the run differentiable.
         capacity: initial buffer sizes {"candidates", "contacts", "walls"}; by default sized from
         the first evaluation (x 1.5) and grown, with a rerun of the chunk, when a run outgrows them."""
         if not scene.groups:
             raise ValueError("the scene has no particles: add_spheres or add_particles first")
         self.scene, self.max_speed, self.dtype = scene, max_speed, dtype
         with jax.enable_x64(dtype == jnp.float64):
+            if fallback not in ("exact", None):
+                raise ValueError(f"fallback must be 'exact' or None, got {fallback!r}")
             self.model, self.state = self._build(scene, float(dt), backend, nets, workers)
+            if "neural" in (self.model.pp_backend, self.model.pb_backend):
+                self.model = replace(self.model, fallback=fallback)
             d = float(np.max(np.asarray(self.model.d_eq)))
             self.skin = 0.1 * d if skin is None else float(skin)
             self._nbr_fn, self.nbrs = self._neighbours()
@@ -174,11 +203,12 @@ class Simulation:
                 k: _bucket(int(1.5 * int(self._evaluate(self.state, full).stats[f"need_{k}"])) + 16)
                 for k in full}
             self.state = self._evaluate(self.state)
-        est = critical_dt(self.model)
+        speed = float(np.max(np.linalg.norm(np.asarray(self.state.v), axis=1)))
+        est = critical_dt(self.model, speed=speed)
         if dt > est:
             warnings.warn(f"dt = {dt:g} s exceeds the estimated critical step {est:.3g} s "
-                          f"(2 sqrt(m/k) at 5 % overlap): the run may blow up; reduce dt",
-                          stacklevel=2)
+                          f"(2 sqrt(m_eff/k) at the overlap of a {speed:.3g} m/s impact, at least "
+                          "5 %): the run may blow up; reduce dt", stacklevel=2)
         self._chunks: dict = {}
         self.compile_seconds = 0.0  # spent compiling chunk runners so far
 
@@ -344,11 +374,13 @@ class Simulation:
                 self._check(state, out)
                 deep = np.asarray(out["out_of_range"])
                 if deep.any():
+                    first = int(self.state.step) + 1 + int(np.argmax(deep > 0))
+                    how = ("given exact geometry (fallback)" if self.model.fallback == "exact" else
+                           "left to the nets, which extrapolate there (fallback=None)")
                     log(f"{int(deep.sum())} contact evaluations in steps {int(self.state.step) + 1}-"
                         f"{int(self.state.step) + k} lie beyond the nets' training range (inner "
-                        f"spheres overlapping; first at step {int(self.state.step) + 1 + int(np.argmax(deep > 0))}): "
-                        "the nets extrapolate there; reduce the impact speed or dt, stiffen kn, "
-                        "or use backend='exact'")
+                        f"spheres overlapping; first at step {first}): {how}; reduce the impact "
+                        "speed or dt, or stiffen kn, to stay in range")
                 self.state, self.nbrs = state, nbrs
                 for key, val in out.items():
                     series.setdefault(key, []).append(np.asarray(val))
@@ -503,10 +535,14 @@ def _backend_constants(species: list, pp: str | None, pb: str | None, nets, work
 
         if pp == "neural":
             split = [nnx.split(_pair_nets(species[a], species[b], nets).nets["pp"]) for a, b in kinds]
-            pp_static, pp_params = (table, tuple(g for g, _ in split)), tuple(p for _, p in split)
+            exact_kinds = tuple((species[a][0], species[b][0], species[b][1] / species[a][1])
+                                for a, b in kinds)  # the fallback's
+            pp_static = (table, tuple(g for g, _ in split), exact_kinds, int(workers))
+            pp_params = tuple(p for _, p in split)
         if pb == "neural":
             split = [nnx.split(_shape_nets(shape, nets).nets["pb"]) for shape, _ in species]
-            pb_static, pb_params = tuple(g for g, _ in split), tuple(p for _, p in split)
+            pb_static = tuple((g, shape) for (g, _), (shape, _) in zip(split, species))
+            pb_params = tuple(p for _, p in split)
     return pp_static, pp_params, pb_static, pb_params
 
 

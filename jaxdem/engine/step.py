@@ -58,6 +58,12 @@ def _store_history(n: int, slots: int, i: Array, j: Array, ft: Array, live: Arra
     return hist_j[:n], hist_f[:n], dropped
 
 
+def _where(mask: Array, new: dict, old: dict) -> dict:
+    """Fields of `new` where mask (leading axis), else of `old`."""
+    return {f: jnp.where(mask.reshape(mask.shape + (1,) * (v.ndim - 1)), v, old[f])
+            for f, v in new.items()}
+
+
 def _pair_geometry(model: Model, state: State, i: Array, j: Array, cand: Array, caps):
     """Backend fields of the slots (P,) with the normal from i to j, and buffer needs.
     The object of a pair is its lower species (kinds are (a <= b)); swapped slots flip the normal."""
@@ -76,10 +82,15 @@ def _pair_geometry(model: Model, state: State, i: Array, j: Array, cand: Array, 
         for k, graphdef in enumerate(model.pp_static[1]):
             gk, nc, nk = neural.pair_kind(graphdef, model.pp_params[k], xa, qa, xb, qb, da,
                                           cand & (kind == k), caps[:2])
-            g = gk if g is None else {f: jnp.where(
-                (kind == k).reshape(kind.shape + (1,) * (v.ndim - 1)), v, g[f]) for f, v in gk.items()}
+            g = gk if g is None else _where(kind == k, gk, g)
             need = {"candidates": jnp.maximum(need.get("candidates", 0), nc),
                     "contacts": jnp.maximum(need.get("contacts", 0), nk)}
+        if model.fallback == "exact":  # beyond the training range: exact geometry, when any
+            deep = cand & (jnp.linalg.norm(xb - xa, axis=-1) < model.r_trained[a] + model.r_trained[b])
+            g = _where(deep, jax.lax.cond(
+                jnp.any(deep), lambda: exact.pair_geometry(model.pp_static[2:], xa, qa, xb, qb, da,
+                                                           kind, deep),
+                lambda: jax.tree.map(jnp.zeros_like, g)), g)
     elif model.pp_backend == "exact":
         g = exact.pair_geometry(model.pp_static[1:], xa, qa, xb, qb, da, kind, cand)
     else:
@@ -132,16 +143,22 @@ def _wall_geometry(model: Model, state: State, caps):
     cand = on & (dist < jnp.repeat(model.r_bound, w))
     species = jnp.repeat(model.species, w)
     g, need = None, jnp.zeros((), jnp.int32)
-    for s, static in enumerate(model.pb_static):
+    deep = cand & (dist < jnp.repeat(model.r_trained, w))
+    for s in range(len(model.pb_static)):
         mask = cand & (species == s)
         if model.pb_backend == "neural":
-            gs, cnt = neural.plane_geometry(static, model.pb_params[s], x, q, d, wx, wn, mask, caps[2])
+            graphdef, shape = model.pb_static[s]
+            gs, cnt = neural.plane_geometry(graphdef, model.pb_params[s], x, q, d, wx, wn, mask, caps[2])
+            if model.fallback == "exact":  # beyond the training range: clip the mesh, when any
+                ds = deep & (species == s)
+                gs = _where(ds, jax.lax.cond(
+                    jnp.any(ds), lambda: exact.plane_geometry(shape, x, q, d, wx, wn, ds, caps[2])[0],
+                    lambda: jax.tree.map(jnp.zeros_like, gs)), gs)
         elif model.pb_backend == "exact":
-            gs, cnt = exact.plane_geometry(static, x, q, d, wx, wn, mask, caps[2])
+            gs, cnt = exact.plane_geometry(model.pb_static[s], x, q, d, wx, wn, mask, caps[2])
         else:
             raise ValueError(f"unknown particle-wall backend {model.pb_backend!r}")
-        g = gs if g is None else {f: jnp.where(
-            mask.reshape(mask.shape + (1,) * (v.ndim - 1)), v, g[f]) for f, v in gs.items()}
+        g = gs if g is None else _where(mask, gs, g)
         need = jnp.maximum(need, cnt)
     g["normal"] = -wn
     return g, {"walls": need}

@@ -1,6 +1,6 @@
 """A dense packed state of sand grains in a box, made once and cached: the benchmark's scene.
 
-Made in two stages, both with this engine: spheres of 1.1 d_eq rain into the box under gravity
+Made in two stages, both with this engine: spheres of d_eq rain into the box under gravity
 (analytic sphere backend, light damping, cheap), then sand grains with uniform random orientations replace them
 and settle under gravity with the shipped neural nets. Positions and quaternions are cached in
 an .npz keyed by every input (written atomically); the mesh resolution is not part of the key,
@@ -19,7 +19,7 @@ import numpy as np
 from ..rotations import random_quaternions
 from ..shapes import sand
 
-VERSION = 1
+VERSION = 2
 
 
 def cache_dir() -> Path:
@@ -46,22 +46,23 @@ def _rain_spheres(n: int, d: float, side: float, rng: np.random.Generator, log) 
     sc = _box_scene(side, 10 * side, damping=0.2)  # c = 0.7 would slow the free fall to 0.3 g
     sc.add_spheres(d, lattice)
     sim = Simulation(sc, dt=2e-5)
-    for _ in range(60):
+    for _ in range(50):
         out = sim.run(1000, chunk=1000, log=log)
-        if out["max_speed"][-1] < 0.02:
+        if out["max_speed"][-1] < 0.05:
             break
     log(f"spheres settled: max speed {out['max_speed'][-1]:.2e} m/s at t = {float(sim.state.t):.3f} s")
     return np.asarray(sim.state.x)
 
 
 def _settle_grains(x: np.ndarray, q: np.ndarray, d_eq: float, side: float, log) -> tuple:
-    """Grains at x, q settled under gravity with the shipped neural nets."""
+    """Grains at x, q (the spheres' centres: touching spheres make overlapping grains, within
+    the nets' range) relaxed and settled under gravity with the shipped neural nets."""
     from ..engine.scene import Simulation
 
     sc = _box_scene(side, 10 * side)
     sc.add_particles(sand(400), d_eq, x, q)
     sim = Simulation(sc, dt=1e-5)
-    for _ in range(30):
+    for _ in range(10):
         out = sim.run(1000, chunk=1000, log=log)
         log(f"grains: t = {float(sim.state.t):.3f} s, max speed {out['max_speed'][-1]:.2e} m/s, "
             f"{out['contacts_pp'][-1] / len(x):.2f} contacts per grain")
@@ -83,7 +84,7 @@ def packed_grains(n: int = 2400, d_eq: float = 0.01, side: float = 0.1, seed: in
         return {"x": z["x"], "q": z["q"], "side": float(z["side"]), "path": str(path)}
     rng = np.random.default_rng(seed)
     with jax.enable_x64(True):
-        centres = _rain_spheres(n, 1.1 * d_eq, side, rng, log)
+        centres = _rain_spheres(n, d_eq, side, rng, log)
         x, q = _settle_grains(centres, random_quaternions(rng, n), d_eq, side, log)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.npz")
