@@ -31,14 +31,16 @@ PAPER = {"sphere": {"pp": (99.25, 3.10e-3), "pb": (99.73, 2.41e-3)},
          "bolt": {"pp": (94.87, 4.79e-2), "pb": (99.12, 1.33e-2)}}
 TARGET = {("sand", "pp"): (99.0, 5e-3), ("sand", "pb"): (99.8, 1.5e-3),
           ("sphere", "pp"): (99.7, None), ("bolt", "pp"): (97.5, 1.5e-2)}
-NAMES = ("sphere", "sand", "bolt")
+NAMES = ("sphere", "sand", "bolt", "sand-fast")
+BASE = {"sand-fast": "sand"}  # smaller nets on the base shape's data (training/pretrained.py VARIANTS)
 ORDER = ["data_pp_s1", "data_pb_s1", "data_pp_t1001", "data_pb_t1001", "guide", "data_pp_guided",
          "train_pp", "train_pb", "evaluate"]
 
 
 def evaluate(name: str) -> tuple[str, dict]:
-    cmd = ["evaluate", "--nets", name, "--data", str(data_dir(name, "pp_t1001").relative_to(ROOT)),
-           str(data_dir(name, "pb_t1001").relative_to(ROOT)), "--json"]
+    base = BASE.get(name, name)
+    cmd = ["evaluate", "--nets", name, "--data", str(data_dir(base, "pp_t1001").relative_to(ROOT)),
+           str(data_dir(base, "pb_t1001").relative_to(ROOT)), "--json"]
     exe = str(Path(sys.executable).with_name("jaxdem"))
     out = subprocess.run([exe, *cmd], check=True, text=True, stdout=subprocess.PIPE, cwd=ROOT).stdout
     return "jaxdem " + " ".join(cmd), json.loads(out)
@@ -69,7 +71,7 @@ def render(results: dict) -> str:
     for name in NAMES:
         for kind in ("pp", "pb"):
             r = results[name]["report"][kind]
-            pa, pm = PAPER[name][kind]
+            pa, pm = PAPER[BASE.get(name, name)][kind]
             lines.append(f"| {name} | {kind} | {r['accuracy']:.2f} | {pa:.2f} | {r['mae_mean']:.2e} | "
                          f"{pm:.2e} | {verdict(name, kind, r['accuracy'], r['mae_mean'])} |")
     lines += ["", "Per-feature MAE:", "", "| shape | kind | " + " | ".join(
@@ -99,7 +101,9 @@ def render(results: dict) -> str:
         lines.append("")
         steps = meta["recipe"]["steps"]
         for step, s in sorted(steps.items(), key=lambda kv: ORDER.index(kv[0])):
-            lines.append(f"- {step}: `{s['command']}` — {s['seconds']:.0f} s")
+            shared = f" (made by the {BASE[name]} recipe)" if name in BASE and not step.startswith(
+                ("train", "evaluate")) else ""
+            lines.append(f"- {step}: `{s['command']}` — {s['seconds']:.0f} s{shared}")
         lines.append(f"- check: `{results[name]['command']}`")
         lines.append("")
     lines.append(MARK_END)

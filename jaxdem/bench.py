@@ -23,12 +23,14 @@ def limit_threads(threads: int | None) -> None:
                                    " --xla_cpu_multi_thread_eigen=false").strip()
 
 
-def packed_simulation(backend: str, n: int, vertices: int, threads: int, dt: float = 1e-5):
-    """A Simulation of the cached packed state with `vertices`-vertex sand grains."""
+def packed_simulation(backend: str, n: int, vertices: int, threads: int, dt: float = 1e-5,
+                      nets: str | None = None):
+    """A Simulation of the cached packed state with `vertices`-vertex sand grains; `nets`: a
+    nets directory or shipped name (default: the shipped sand nets)."""
     import jax
 
     from .engine.scene import Scene, Simulation
-    from .nets import pretrained
+    from .nets import load_nets
     from .scenes.packed import packed_grains
     from .shapes import sand
 
@@ -39,10 +41,12 @@ def packed_simulation(backend: str, n: int, vertices: int, threads: int, dt: flo
         sc = Scene(gravity=(0.0, 0.0, -9.81))
         sc.add_box((0.0, 0.0, 0.0), (side, side, 10 * side))
         sc.add_particles(shape, 0.01, packed["x"], packed["q"])
-        nets = None
-        if backend == "neural" and vertices != 400:
-            nets = retabled(pretrained("sand"), shape)
-        return Simulation(sc, dt=dt, backend=backend, nets=nets, workers=threads)
+        bundle = None
+        if backend == "neural":
+            bundle = load_nets(nets or "sand")
+            if vertices != 400:
+                bundle = retabled(bundle, shape)
+        return Simulation(sc, dt=dt, backend=backend, nets=bundle, workers=threads)
 
 
 def retabled(nets, shape):
@@ -58,20 +62,20 @@ def retabled(nets, shape):
 
 
 def cundall(backend: str, n: int = 2400, vertices: int = 400, steps: int = 100,
-            threads: int | None = None) -> dict:
+            threads: int | None = None, nets: str | None = None) -> dict:
     """Build, compile, then time `steps` steps in one chunk; returns the figures."""
     import jax
     import numpy as np
 
     t0 = time.perf_counter()
-    sim = packed_simulation(backend, n, vertices, threads or len(os.sched_getaffinity(0)))
+    sim = packed_simulation(backend, n, vertices, threads or len(os.sched_getaffinity(0)), nets=nets)
     build = time.perf_counter() - t0
     compile_s = sim.compile(steps)
     t0 = time.perf_counter()
     out = sim.run(steps, chunk=steps)
     jax.block_until_ready(sim.state.x)
     seconds = time.perf_counter() - t0
-    return {"backend": backend, "n": n, "vertices": vertices, "steps": steps,
+    return {"backend": backend, "nets": (nets or "sand") if backend == "neural" else None, "n": n, "vertices": vertices, "steps": steps,
             "threads": threads or len(os.sched_getaffinity(0)), "seconds": seconds,
             "cundall": steps * n / seconds, "compile_seconds": compile_s,
             "build_seconds": build, "dt": float(sim.model.dt),

@@ -119,6 +119,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--steps", type=_positive("--steps"), default=100)
     b.add_argument("--threads", type=_positive("--threads"), default=None,
                    help="cores to use (default: all); the exact backend's worker processes too")
+    b.add_argument("--nets", default=None, help="neural: a nets directory or shipped name (default sand)")
     b.add_argument("--json", action="store_true")
     return parser
 
@@ -128,7 +129,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     limit_threads(args.threads)
     m = cundall(args.backend, n=args.n, vertices=args.vertices, steps=args.steps,
-                threads=args.threads)
+                threads=args.threads, nets=args.nets)
     if args.json:
         print(json.dumps(m))
     else:

@@ -35,6 +35,14 @@ TRAIN = {"pp": ["--epochs", "40", "--batch-size", "512", "--lr", "2e-3", "--pati
                 "--cls-width", "128", "--reg-width", "128", "--huber-delta", "0.1"],
          "pb": ["--epochs", "40", "--batch-size", "512", "--lr", "2e-3", "--patience", "10",
                 "--cls-width", "64", "--reg-width", "128", "--huber-delta", "0.1"]}
+# Smaller nets on the same data: the fast end of the speed/accuracy trade (benchmarks/nets_tradeoff.py)
+VARIANTS = {"sand-fast": ("sand", {
+    "pp": ["--epochs", "40", "--batch-size", "512", "--lr", "3e-3", "--patience", "10",
+           "--cls-width", "32", "--cls-depth", "3", "--reg-width", "64", "--reg-depth", "3",
+           "--huber-delta", "0.1"],
+    "pb": ["--epochs", "40", "--batch-size", "512", "--lr", "3e-3", "--patience", "10",
+           "--cls-width", "16", "--cls-depth", "3", "--reg-width", "32", "--reg-depth", "3",
+           "--huber-delta", "0.1"]})}
 GUIDE = ["--epochs", "12", "--batch-size", "512", "--lr", "2e-3", "--cls-width", "128",
          "--reg-width", "64"]
 
@@ -74,26 +82,35 @@ def rel(p: Path) -> str:
 
 
 def make(name: str) -> dict:
-    r, shape = Recipe(name), SHAPES[name]
+    """The full recipe of shape `name`, or of a variant (its own nets on the base shape's data
+    and guide, which the base recipe makes)."""
+    base, train = VARIANTS.get(name, (name, TRAIN))
+    r, shape = Recipe(name), SHAPES[base]
+    if name != base:
+        if not (ROOT / "out" / "pretrained" / base / "guide").exists():
+            make(base)
+        r_base = Recipe(base)
+        r.steps.update({k: v for k, v in r_base.steps.items() if k.startswith(("data_", "guide"))})
+    name_data = base
     for part, kind, seed in (("pp_s1", "pp", 1), ("pb_s1", "pb", 1),
                              ("pp_t1001", "pp", 1001), ("pb_t1001", "pb", 1001)):
         n = SIZES[kind if part.endswith("s1") else f"{kind}_test"]
         r.run(f"data_{part}", ["dataset", *shape, "--kind", kind, "--samples", str(n), "--seed",
-                               str(seed), "--out", rel(data_dir(name, part)), "--workers", "2", "--quiet"])
-    guide = r.work / "guide"
-    r.run("guide", ["train", "--data", rel(data_dir(name, "pp_s1")), "--kind", "pp", "--out",
+                               str(seed), "--out", rel(data_dir(name_data, part)), "--workers", "2", "--quiet"])
+    guide = ROOT / "out" / "pretrained" / base / "guide"
+    r.run("guide", ["train", "--data", rel(data_dir(name_data, "pp_s1")), "--kind", "pp", "--out",
                     rel(guide), *GUIDE, "--quiet"])
     r.run("data_pp_guided", ["dataset", *shape, "--kind", "pp", "--samples", str(SIZES["guided"]),
                              "--seed", "2", "--guide", rel(guide), "--out",
-                             rel(data_dir(name, "pp_guided_s2")), "--workers", "2", "--quiet"])
+                             rel(data_dir(name_data, "pp_guided_s2")), "--workers", "2", "--quiet"])
     nets = r.work / "nets"
-    r.run("train_pp", ["train", "--data", rel(data_dir(name, "pp_s1")),
-                       rel(data_dir(name, "pp_guided_s2")), "--kind", "pp", "--out", rel(nets),
-                       *TRAIN["pp"], "--quiet"])
-    r.run("train_pb", ["train", "--data", rel(data_dir(name, "pb_s1")), "--kind", "pb", "--out",
-                       rel(nets), *TRAIN["pb"], "--quiet"])
+    r.run("train_pp", ["train", "--data", rel(data_dir(name_data, "pp_s1")),
+                       rel(data_dir(name_data, "pp_guided_s2")), "--kind", "pp", "--out", rel(nets),
+                       *train["pp"], "--quiet"])
+    r.run("train_pb", ["train", "--data", rel(data_dir(name_data, "pb_s1")), "--kind", "pb", "--out",
+                       rel(nets), *train["pb"], "--quiet"])
     report = json.loads(r.run("evaluate", ["evaluate", "--nets", rel(nets), "--data",
-                                           rel(data_dir(name, "pp_t1001")), rel(data_dir(name, "pb_t1001")),
+                                           rel(data_dir(name_data, "pp_t1001")), rel(data_dir(name_data, "pb_t1001")),
                                            "--plots", rel(r.work / "plots"), "--json"], capture=True))
     return ship(name, nets, report, r.steps)
 
@@ -120,7 +137,7 @@ def ship(name: str, nets: Path, report: dict, steps: dict) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("shapes", nargs="+", choices=sorted(SHAPES))
+    ap.add_argument("shapes", nargs="+", choices=sorted(SHAPES) + sorted(VARIANTS))
     for name in ap.parse_args().shapes:
         make(name)
 
