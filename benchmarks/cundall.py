@@ -31,7 +31,9 @@ def bench(backend: str, vertices: int, steps: int, threads: int, nets: str | Non
            "--vertices", str(vertices), "--steps", str(steps), "--threads", str(threads), "--json"]
     if nets:
         cmd += ["--nets", nets]
-    out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, check=True)
+    out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    if out.returncode:
+        raise RuntimeError(f"{' '.join(cmd)} failed:\n{out.stderr[-3000:]}")
     row = json.loads(out.stdout.strip().splitlines()[-1])
     row["command"] = "jaxdem " + " ".join(cmd[3:])
     return row
@@ -106,7 +108,8 @@ def main() -> None:
         for threads in (1, 2):
             for nets in args.nets:
                 rows.append(bench("neural", vertices, args.neural_steps, threads, nets))
-            rows.append(bench("exact", vertices, args.exact_steps, threads, None))
+            rows.append(bench("exact", vertices, args.exact_steps if vertices == 400 else
+                              max(2, args.exact_steps // 2), threads, None))
             print(json.dumps(rows[-1]), flush=True)
     prof = {n or "sand": profile(n) for n in args.nets}
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)

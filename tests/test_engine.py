@@ -385,3 +385,22 @@ def test_triaxial_stress_path_isotropic_then_constant_axial_velocity():
         axial.append(s[5])
     assert np.all(np.diff(axial) > 0) and axial[-1] > 1.5e5
     assert float(sim.state.wall_v[5, 2]) == -0.02 and float(sim.state.wall_v[1, 0]) != 0
+
+
+def test_cli_bench_cundall_prints_json_and_caches_the_packing(tmp_path, monkeypatch, capsys):
+    """`jaxdem bench cundall`: the packed state is made once (cached), the timed steps exclude
+    compilation, and the figures are consistent: cundall = steps x n / seconds."""
+    import json
+
+    from jaxdem.cli import main
+
+    monkeypatch.setenv("JAXDEM_CACHE", str(tmp_path))
+    for backend in ("neural", "exact"):
+        assert main(["bench", "cundall", "--backend", backend, "--n", "60", "--steps", "3", "--json"]) == 0
+        m = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+        assert {"backend", "n", "vertices", "steps", "seconds", "cundall", "contacts_per_particle",
+                "compile_seconds"} <= set(m)
+        assert m["backend"] == backend and m["n"] == 60 and m["steps"] == 3
+        assert m["cundall"] == pytest.approx(3 * 60 / m["seconds"])
+        assert m["wall_contacts"] >= 55 and m["contacts_per_particle"] > 0.1  # settled on the floor
+    assert len(list(tmp_path.glob("packed_*.npz"))) == 1  # made once, shared by both backends

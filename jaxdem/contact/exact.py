@@ -5,8 +5,8 @@ all kinds, spread over the worker processes of `jaxdem.geometry`. Candidates are
 pairs that pass the bounding-sphere test; only those are computed on the host. Fields come back
 in B-in-A unit coordinates and are scaled and rotated as in the neural backend. Not
 differentiable (a custom JVP from S and G is future work).
-Planes: the mesh clipped by the wall in pure JAX (`clip.py`), exact to round-off, on a compacted
-buffer of the particle-wall entries within a bounding radius.
+Planes: the mesh clipped by the wall in pure JAX (`clip.py`), exact to round-off, on the rows
+the engine compacts (particle-wall entries within a bounding radius).
 """
 
 from __future__ import annotations
@@ -18,7 +18,6 @@ import numpy as np
 from ..geometry import exact_pair_contacts
 from ..quaternions import quat_to_matrix
 from ..shapes import Shape
-from .buffer import compact, scatter
 from .clip import clip_mesh
 from .neural import relative_pose
 
@@ -69,18 +68,13 @@ def pair_geometry(static, x_a: Array, q_a: Array, x_b: Array, q_b: Array, d_a: A
             "normal": jnp.einsum("...ij,...j->...i", rot_a, normal)}
 
 
-def plane_geometry(shape: Shape, x: Array, q: Array, d: Array, wall_x: Array, wall_n: Array,
-                   mask: Array, capacity: int) -> tuple[dict[str, Array], Array]:
-    """Exact fields of the masked particle-wall entries (flat (M,) arrays) of one shape by
-    mesh clipping; returns the fields and the number of masked entries."""
-    f, m = x.dtype, mask.shape[0]
-    slot, at, live = compact(mask, capacity)
-    xs, ws, ns, ds = x[at], wall_x[at], wall_n[at], d[at]
-    rot = quat_to_matrix(q[at])
-    n_body = -jnp.einsum("...ji,...j->...i", rot, ns)
-    dist = jnp.sum((xs - ws) * ns, -1) / ds
-    verts = jnp.asarray(shape.vertices, f)
+def plane_rows(shape: Shape, x: Array, q: Array, d: Array, wall_x: Array,
+               wall_n: Array) -> dict[str, Array]:
+    """Exact fields of particle-wall rows (flat (M,) arrays, one shape) by mesh clipping."""
+    rot = quat_to_matrix(q)
+    n_body = -jnp.einsum("...ji,...j->...i", rot, wall_n)
+    dist = jnp.sum((x - wall_x) * wall_n, -1) / d
+    verts = jnp.asarray(shape.vertices, x.dtype)
     g = jax.vmap(lambda nb, di: clip_mesh(verts, shape.faces, nb, di))(n_body, dist)
-    out = {"flag": g["flag"], "volume": g["volume"] * ds ** 3, "area": g["area"] * ds ** 2,
-           "point": xs + jnp.einsum("...ij,...j->...i", rot, g["point"]) * ds[..., None]}
-    return scatter(out, slot, live, m, f), jnp.sum(mask)
+    return {"flag": g["flag"], "volume": g["volume"] * d ** 3, "area": g["area"] * d ** 2,
+            "point": x + jnp.einsum("...ij,...j->...i", rot, g["point"]) * d[..., None]}

@@ -183,7 +183,7 @@ class Simulation:
         through a callback, only in steps that have such contacts; walls: mesh clipping); None
         leaves them to the nets (counted and reported) and keeps the run differentiable.
         capacity: initial buffer sizes {"candidates", "contacts", "walls"}; by default sized from
-        the first evaluation (x 1.5) and grown, with a rerun of the chunk, when a run outgrows them."""
+        the first evaluation (x 1.15) and grown, with a rerun of the chunk, when a run outgrows them."""
         if not scene.groups:
             raise ValueError("the scene has no particles: add_spheres or add_particles first")
         self.scene, self.max_speed, self.dtype = scene, max_speed, dtype
@@ -200,7 +200,7 @@ class Simulation:
             full = {"candidates": slots, "contacts": slots,
                     "walls": max(1, self.model.n * self.model.n_walls)}
             self.capacity = dict(capacity) if capacity else {
-                k: _bucket(int(1.5 * int(self._evaluate(self.state, full).stats[f"need_{k}"])) + 16)
+                k: _bucket(int(1.15 * int(self._evaluate(self.state, full).stats[f"need_{k}"])) + 16)
                 for k in full}
             self.state = self._evaluate(self.state)
         speed = float(np.max(np.linalg.norm(np.asarray(self.state.v), axis=1)))
@@ -346,7 +346,8 @@ class Simulation:
             while done < steps:
                 k = min(chunk, steps - done)
                 (state, nbrs), out = self._chunk_fn(k)(self.model, self.state, self.nbrs)
-                if self.nbrs is not None and not self._inside(np.asarray(state.x)):
+                if self.nbrs is not None and not self._inside(np.asarray(state.x)) and \
+                        np.isfinite(np.asarray(state.x)).all():
                     ext = np.concatenate([np.asarray(self.state.x), np.asarray(state.x)])
                     ext = ext[np.isfinite(ext).all(1)]
                     self._nbr_fn, self.nbrs = self._neighbours(ext)

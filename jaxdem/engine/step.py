@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 
 from ..contact import exact, neural, sphere
+from ..contact.buffer import compact
 from .model import Model, State
 from .rigid import angular_velocity, cundall_damping, free_rotation, to_body
 
@@ -64,56 +65,72 @@ def _where(mask: Array, new: dict, old: dict) -> dict:
             for f, v in new.items()}
 
 
-def _pair_geometry(model: Model, state: State, i: Array, j: Array, cand: Array, caps):
-    """Backend fields of the slots (P,) with the normal from i to j, and buffer needs.
-    The object of a pair is its lower species (kinds are (a <= b)); swapped slots flip the normal."""
+def _live(g: dict, live: Array) -> dict:
+    """Geometry fields zeroed on rows that are not contacts."""
+    return {k: jnp.where(live.reshape(live.shape + (1,) * (g[k].ndim - 1)), g[k], 0.0)
+            for k in ("volume", "area", "normal", "point")}
+
+
+def _cat(parts: list[dict]) -> dict:
+    return parts[0] if len(parts) == 1 else {k: jnp.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+def _pair_rows(model: Model, state: State, i: Array, j: Array, cand: Array, caps):
+    """Contact rows of the pair slots (P,): fields with the normal from i to j, and each row's
+    i and j, plus buffer needs. The sphere and exact backends give one row per slot; the neural
+    one a compacted buffer of predicted contacts per kind. The object of a pair is its lower
+    species (kinds are (a <= b)); swapped rows flip the normal."""
     if model.pp_backend == "sphere":
         g = sphere.sphere_pair(state.x[i], state.x[j], 0.5 * model.d_eq[i], 0.5 * model.d_eq[j])
-        g["flag"] = g["flag"] & cand
+        g.update(flag=g["flag"] & cand, i=i, j=j)
         return g, {}
     swap = model.species[i] > model.species[j]
     a, b = jnp.where(swap, j, i), jnp.where(swap, i, j)
-    table = jnp.asarray(model.pp_static[0], jnp.int32)
-    kind = table[model.species[a], model.species[b]]
+    kind = jnp.asarray(model.pp_static[0], jnp.int32)[model.species[a], model.species[b]]
     xa, qa, xb, qb, da = state.x[a], state.q[a], state.x[b], state.q[b], model.d_eq[a]
     need = {}
-    if model.pp_backend == "neural":
-        g = None
+    if model.pp_backend == "exact":
+        g = exact.pair_geometry(model.pp_static[1:], xa, qa, xb, qb, da, kind, cand)
+        src = jnp.arange(cand.shape[0])
+    elif model.pp_backend == "neural":
+        deep = cand & (jnp.linalg.norm(xb - xa, axis=-1) < model.r_trained[a] + model.r_trained[b])
+        parts, srcs, lives = [], [], []
         for k, graphdef in enumerate(model.pp_static[1]):
-            gk, nc, nk = neural.pair_kind(graphdef, model.pp_params[k], xa, qa, xb, qb, da,
-                                          cand & (kind == k), caps[:2])
-            g = gk if g is None else _where(kind == k, gk, g)
+            gk, sk, lk, nc, nk = neural.pair_kind(graphdef, model.pp_params[k], xa, qa, xb, qb, da,
+                                                  cand & (kind == k), deep, caps[:2])
+            parts.append(gk)
+            srcs.append(sk)
+            lives.append(lk)
             need = {"candidates": jnp.maximum(need.get("candidates", 0), nc),
                     "contacts": jnp.maximum(need.get("contacts", 0), nk)}
+        g, src = _cat(parts), jnp.concatenate(srcs)
         if model.fallback == "exact":  # beyond the training range: exact geometry, when any
-            deep = cand & (jnp.linalg.norm(xb - xa, axis=-1) < model.r_trained[a] + model.r_trained[b])
-            g = _where(deep, jax.lax.cond(
-                jnp.any(deep), lambda: exact.pair_geometry(model.pp_static[2:], xa, qa, xb, qb, da,
-                                                           kind, deep),
-                lambda: jax.tree.map(jnp.zeros_like, g)), g)
-    elif model.pp_backend == "exact":
-        g = exact.pair_geometry(model.pp_static[1:], xa, qa, xb, qb, da, kind, cand)
+            rows = jnp.concatenate(lives) & deep[src]
+            exact_g = jax.lax.cond(jnp.any(rows), lambda: exact.pair_geometry(
+                model.pp_static[2:], xa[src], qa[src], xb[src], qb[src], da[src], kind[src], rows),
+                lambda: jax.tree.map(jnp.zeros_like, g))
+            g = _where(rows, exact_g, g)
     else:
         raise ValueError(f"unknown particle-particle backend {model.pp_backend!r}")
-    g["normal"] = jnp.where(swap[:, None], -g["normal"], g["normal"])
+    g["normal"] = jnp.where(swap[src][:, None], -g["normal"], g["normal"])
+    g.update(i=i[src], j=j[src])
     return g, need
 
 
 def pair_forces(model: Model, state: State, idx: Array, omega: Array, caps):
     """Forces and torques (N, 3) of all particle-particle contacts, new history and diagnostics."""
     n = model.n
-    i, j = idx[0], idx[1]
-    valid = (i < n) & (j < n)
-    i, j = jnp.where(valid, i, 0), jnp.where(valid, j, 0)
-    xi, xj = state.x[i], state.x[j]
-    dist = jnp.linalg.norm(xj - xi, axis=-1)
-    cand = valid & (dist < model.r_bound[i] + model.r_bound[j])
-    g, need = _pair_geometry(model, state, i, j, cand, caps)
-    live = g["flag"]
-    vol, area = jnp.where(live, g["volume"], 0.0), jnp.where(live, g["area"], 0.0)
-    nrm, c = g["normal"], g["point"]
+    si, sj = idx[0], idx[1]
+    valid = (si < n) & (sj < n)
+    si, sj = jnp.where(valid, si, 0), jnp.where(valid, sj, 0)
+    dist = jnp.linalg.norm(state.x[sj] - state.x[si], axis=-1)
+    cand = valid & (dist < model.r_bound[si] + model.r_bound[sj])
+    g, need = _pair_rows(model, state, si, sj, cand, caps)
+    i, j, live = g["i"], g["j"], g["flag"]
+    g = _live(g, live)  # rows without a contact (padding, self slots) may hold NaN
+    vol, area, nrm, c = g["volume"], g["area"], g["normal"], g["point"]
     fn = model.kn * vol * area
-    ri, rj = c - xi, c - xj
+    ri, rj = c - state.x[i], c - state.x[j]
     v_rel = (state.v[j] + jnp.cross(omega[j], rj)) - (state.v[i] + jnp.cross(omega[i], ri))
     v_t = v_rel - jnp.sum(v_rel * nrm, -1, keepdims=True) * nrm
     ft = tangential(_lookup_history(state, i, j), nrm, v_t, area, fn, model)
@@ -124,66 +141,72 @@ def pair_forces(model: Model, state: State, idx: Array, omega: Array, caps):
     hist_j, hist_f, dropped = _store_history(n, model.history_slots, i, j, ft, live)
     diag = {"contacts_pp": jnp.sum(live), "history_dropped": dropped,
             "elastic": 0.5 * model.kn * jnp.sum(vol ** 2),  # potential of the volume law
-            "out_of_range": jnp.sum(cand & (dist < model.r_trained[i] + model.r_trained[j])),
+            "out_of_range": jnp.sum(cand & (dist < model.r_trained[si] + model.r_trained[sj])),
             **{f"need_{k}": v for k, v in need.items()}}
     return force, torque, hist_j, hist_f, diag
 
 
-def _wall_geometry(model: Model, state: State, caps):
-    """Backend fields of all particle-wall entries, flattened to (N W,), and buffer needs."""
+def _wall_rows(model: Model, state: State, caps):
+    """Contact rows of the particle-wall entries: fields (normal from particle to wall) with
+    each row's particle p and wall w, plus buffer needs. Spheres: every entry; meshes: the
+    entries within a bounding radius, compacted per species."""
     n, w = model.n, model.n_walls
-    x = jnp.repeat(state.x, w, axis=0)
-    q = jnp.repeat(state.q, w, axis=0)
-    d = jnp.repeat(model.d_eq, w)
-    wx, wn = jnp.tile(state.wall_x, (n, 1)), jnp.tile(model.wall_normal, (n, 1))
     if model.pb_backend == "sphere":
-        return sphere.sphere_plane(x, 0.5 * d, wx, wn), {}
-    dist = jnp.sum((x - wx) * wn, -1)
-    on = jnp.tile(state.wall_on, n) > 0
-    cand = on & (dist < jnp.repeat(model.r_bound, w))
-    species = jnp.repeat(model.species, w)
-    g, need = None, jnp.zeros((), jnp.int32)
-    deep = cand & (dist < jnp.repeat(model.r_trained, w))
+        p, k = jnp.repeat(jnp.arange(n), w), jnp.tile(jnp.arange(w), n)
+        g = sphere.sphere_plane(state.x[p], 0.5 * model.d_eq[p], state.wall_x[k], model.wall_normal[k])
+        g.update(p=p, w=k, flag=g["flag"] & (state.wall_on[k] > 0))
+        return g, {}
+    dist = jnp.sum((state.x[:, None, :] - state.wall_x[None]) * model.wall_normal[None], -1)
+    near = (state.wall_on[None] > 0) & (dist < model.r_bound[:, None])
+    deep = (dist < model.r_trained[:, None]).reshape(-1)
+    parts, need = [], jnp.zeros((), jnp.int32)
     for s in range(len(model.pb_static)):
-        mask = cand & (species == s)
+        mask = (near & (model.species == s)[:, None]).reshape(-1)
+        _, at, live = compact(mask, caps[2])
+        p, k = at // w, at % w
+        rows = (state.x[p], state.q[p], model.d_eq[p], state.wall_x[k], model.wall_normal[k])
         if model.pb_backend == "neural":
             graphdef, shape = model.pb_static[s]
-            gs, cnt = neural.plane_geometry(graphdef, model.pb_params[s], x, q, d, wx, wn, mask, caps[2])
+            gs = neural.plane_rows(graphdef, model.pb_params[s], *rows)
             if model.fallback == "exact":  # beyond the training range: clip the mesh, when any
-                ds = deep & (species == s)
-                gs = _where(ds, jax.lax.cond(
-                    jnp.any(ds), lambda: exact.plane_geometry(shape, x, q, d, wx, wn, ds, caps[2])[0],
-                    lambda: jax.tree.map(jnp.zeros_like, gs)), gs)
+                ds = live & deep[at]
+                gs = _where(ds, jax.lax.cond(jnp.any(ds), lambda: exact.plane_rows(shape, *rows),
+                                             lambda: jax.tree.map(jnp.zeros_like, gs)), gs)
         elif model.pb_backend == "exact":
-            gs, cnt = exact.plane_geometry(model.pb_static[s], x, q, d, wx, wn, mask, caps[2])
+            gs = exact.plane_rows(model.pb_static[s], *rows)
         else:
             raise ValueError(f"unknown particle-wall backend {model.pb_backend!r}")
-        g = gs if g is None else _where(mask, gs, g)
-        need = jnp.maximum(need, cnt)
-    g["normal"] = -wn
+        gs.update(p=p, w=k, flag=gs["flag"] & live)
+        parts.append(gs)
+        need = jnp.maximum(need, jnp.sum(mask))
+    g = _cat(parts)
+    g["normal"] = -model.wall_normal[g["w"]]
     return g, {"walls": need}
 
 
 def wall_forces(model: Model, state: State, omega: Array, caps):
     """Forces and torques on particles from all walls, the reaction on each wall, new history."""
     n, w = model.n, model.n_walls
-    g, need = _wall_geometry(model, state, caps)
-    g = {k: v.reshape((n, w) + v.shape[1:]) for k, v in g.items()}
-    x = state.x[:, None, :]
-    live = g["flag"] & (state.wall_on[None] > 0)
-    vol, area = jnp.where(live, g["volume"], 0.0), jnp.where(live, g["area"], 0.0)
-    nrm = g["normal"]  # particle -> wall
+    g, need = _wall_rows(model, state, caps)
+    p, k, live = g["p"], g["w"], g["flag"]
+    g = _live(g, live)
+    vol, area, nrm = g["volume"], g["area"], g["normal"]  # normal: particle -> wall
     fn = model.kn * vol * area
-    r = g["point"] - x
-    v_rel = state.v[:, None, :] + jnp.cross(omega[:, None, :], r) - state.wall_v[None]
+    r = g["point"] - state.x[p]
+    v_rel = state.v[p] + jnp.cross(omega[p], r) - state.wall_v[k]
     v_t = v_rel - jnp.sum(v_rel * nrm, -1, keepdims=True) * nrm
-    ft = jnp.where(live[..., None], tangential(state.hist_w, nrm, v_t, area, fn, model), 0.0)
-    f = -fn[..., None] * nrm + ft  # on the particle
-    deep = (jnp.sum((x - state.wall_x[None]) * model.wall_normal[None], -1) < model.r_trained[:, None])
+    ft = jnp.where(live[:, None], tangential(state.hist_w[p, k], nrm, v_t, area, fn, model), 0.0)
+    f = -fn[:, None] * nrm + ft  # on the particle
+    force = jnp.zeros((n, 3), f.dtype).at[p].add(f)
+    torque = jnp.zeros((n, 3), f.dtype).at[p].add(jnp.cross(r, f))
+    reaction = jnp.zeros((w, 3), f.dtype).at[k].add(-f)
+    hist_w = jnp.zeros_like(state.hist_w).at[p, k].add(ft)
+    deep = (jnp.sum((state.x[:, None, :] - state.wall_x[None]) * model.wall_normal[None], -1)
+            < model.r_trained[:, None])
     diag = {"contacts_pb": jnp.sum(live), "elastic": 0.5 * model.kn * jnp.sum(vol ** 2),
             "out_of_range": jnp.sum(deep & (state.wall_on[None] > 0)),
-            **{f"need_{k}": v for k, v in need.items()}}
-    return f.sum(1), jnp.cross(r, f).sum(1), -f.sum(0), ft, diag
+            **{f"need_{k_}": v for k_, v in need.items()}}
+    return force, torque, reaction, hist_w, diag
 
 
 def evaluate(model: Model, state: State, nbrs, caps) -> State:

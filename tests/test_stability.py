@@ -1,0 +1,38 @@
+"""The safe side of each stability boundary measured by benchmarks/stability.py (docs/STABILITY.md):
+runs that must stay bounded (energy kept, no NaN, overlap small) at the edges users reach."""
+
+import sys
+from pathlib import Path
+
+import jax
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from stability import collide  # noqa: E402
+
+
+@pytest.mark.parametrize("kn", [1e12, 1e16])
+def test_a_tenth_of_the_critical_step_is_safe_across_stiffnesses(kn):
+    r = collide("sphere", 1.0, kn=kn, dt_factor=0.1)
+    assert r["bounded"] and r["energy_drift"] < 1e-2 and r["separated"]
+
+
+def test_sand_grains_at_a_tenth_of_the_critical_step():
+    r = collide("grain", 1.0, dt_factor=0.1)
+    assert r["bounded"] and r["energy_drift"] < 3e-2 and r["separated"]
+
+
+def test_fast_grain_impact_is_bounded_with_the_exact_fallback():
+    """10 m/s drives the inner spheres together (beyond the nets' range): the fallback keeps it."""
+    r = collide("grain", 10.0, dt=2e-6, fallback="exact")
+    assert r["out_of_range"] > 0 and r["bounded"] and r["energy_drift"] < 2e-2
+
+
+def test_float32_state_is_bounded_in_a_collision():
+    r = collide("sphere", 1.0, dt=1e-6, dtype=jax.numpy.float32)
+    assert r["bounded"] and r["energy_drift"] < 1e-2
+
+
+def test_grazing_grains_stay_bounded():
+    r = collide("grain", 0.3, dt=2e-6, offset=1.1)
+    assert r["bounded"] and r["energy_drift"] < 2e-2
