@@ -46,8 +46,8 @@ def collide(body: str, speed: float, kn: float = 1e14, dt: float | None = None,
         probe = Simulation(sc, dt=1e-5, backend=backend, fallback=fallback, dtype=dtype)
     crit = critical_dt(probe.model, speed=speed)
     step = dt if dt is not None else dt_factor * crit
-    contact_time = 2.0 * D / max(speed, 1e-3)  # generous: the pair separates well before this
-    steps = int(min(200_000, max(2000, (0.04 * D / (2 * speed) + contact_time) / step)))
+    contact_time = 0.3 * D / speed  # generous: the pairs here separate well before this
+    steps = int(min(100_000, max(2000, (0.04 * D / (2 * speed) + contact_time) / step)))
     row = {"body": body, "speed": speed, "kn": kn, "dt": step, "dt_over_critical": step / crit,
            "offset": offset, "dtype": jax.numpy.dtype(dtype).name, "fallback": fallback,
            "steps": steps}

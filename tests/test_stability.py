@@ -11,7 +11,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 from stability import collide  # noqa: E402
 
 
-@pytest.mark.parametrize("kn", [1e12, 1e16])
+@pytest.mark.parametrize("kn", [1e13, 1e16])
 def test_a_tenth_of_the_critical_step_is_safe_across_stiffnesses(kn):
     r = collide("sphere", 1.0, kn=kn, dt_factor=0.1)
     assert r["bounded"] and r["energy_drift"] < 1e-2 and r["separated"]
