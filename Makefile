@@ -19,6 +19,7 @@ demo: $(STAMP)
 	    --samples 10000 --seed 0 --out out/demo/sand_pb --plot out/demo/sand_pb.png
 	$(VENV)/bin/jaxdem evaluate --nets sand --data out/demo/sand_pp out/demo/sand_pb \
 	    --plots out/demo/nets_sand
+	$(VENV)/bin/jaxdem run drop --backend neural --n 4 --steps 10000 --out out/demo/drop
 
 test: $(STAMP)
 	$(PY) -m pytest -q tests
@@ -28,10 +29,12 @@ bench: $(STAMP)
 	$(PY) benchmarks/nets_pretrained.py --out docs/BENCHMARKS.md
 	$(PY) benchmarks/nets_tradeoff.py --train data/sand400_pp_s1 --test data/sand400_pp_t1001 \
 	    --retime 3 --out docs/BENCHMARKS.md
+	$(PY) benchmarks/cundall.py --out docs/BENCHMARKS.md
+	$(PY) benchmarks/stability.py --out docs/STABILITY.md
 
 # The shipped nets, from scratch (datasets, guide nets, training, evaluation): hours on 2 cores.
 nets: $(STAMP)
-	$(PY) training/pretrained.py sphere sand bolt
+	$(PY) training/pretrained.py sphere sand bolt sand-fast
 
 clean:
 	rm -rf out .pytest_cache

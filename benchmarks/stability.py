@@ -98,6 +98,8 @@ def sweeps(quick: bool) -> dict[str, list[dict]]:
                     for b, fb in (("sphere", None), ("grain", "exact"), ("grain", None)) for s in speeds]
     out["precision"] = [collide(b, s, dt=1e-6, dtype=p) for b in ("sphere", "grain")
                         for s in (0.1, 1.0) for p in (f64, f32)]
+    out["deep"] = [collide("grain", s, kn=1e12, dt=2e-6, fallback=fb)
+                   for fb in ("exact", None) for s in (1.0, 3.0)]
     offsets = [0.0, 0.6, 1.1] if quick else [0.0, 0.4, 0.8, 1.0, 1.1, 1.2]
     out["grazing"] = [collide("grain", 0.3, dt=2e-6, offset=o) for o in offsets]
     return out
@@ -105,12 +107,16 @@ def sweeps(quick: bool) -> dict[str, list[dict]]:
 
 COLUMNS = {"dt": ("body", "dt_over_critical", "dt"), "kn": ("kn", "dt_over_critical"),
            "speed": ("body", "speed", "fallback", "dt_over_critical"),
-           "precision": ("body", "speed", "dtype"), "grazing": ("offset",)}
+           "precision": ("body", "speed", "dtype"), "grazing": ("offset",),
+           "deep": ("speed", "fallback")}
 TITLES = {
     "dt": "Time step: 0.1 to 1.5 x the estimated critical step (1 m/s each, kn 1e14)",
     "kn": "Stiffness kn at the paper's dt = 1e-5 s (spheres, 1 m/s)",
     "speed": "Impact speed (each body at `speed`, kn 1e14; grains with and without the exact fallback)",
     "precision": "float64 against float32 state (dt 1e-6 s, kn 1e14)",
+    "deep": "Deep contacts beyond the nets' training range (inner spheres overlapping): soft kn "
+            "1e12 grains, dt 2e-6 s, with the exact fallback and without (the depth bound is "
+            "exceeded by design here; the energy column is the point)",
     "grazing": "Grazing to head-on: lateral offset of two grains in d_eq (0.3 m/s, dt 2e-6 s); "
                "the bounding spheres touch at 2 r_bound = 1.26 d_eq",
 }
