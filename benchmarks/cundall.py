@@ -102,7 +102,12 @@ def main() -> None:
     ap.add_argument("--exact-steps", type=int, default=5)
     ap.add_argument("--nets", nargs="*", default=[None, "sand-fast"],
                     help="neural nets to time (None: the shipped sand nets)")
+    ap.add_argument("--render", action="store_true", help="only rewrite the section from --json")
     args = ap.parse_args()
+    if args.render:
+        res = json.loads(Path(args.json).read_text())
+        write_section(Path(args.out), render(res["rows"], res["profile"]), MARK_BEGIN, MARK_END)
+        return
     rows = []
     for vertices in (400, 5000):
         for threads in (1, 2):
@@ -138,6 +143,14 @@ def render(rows: list[dict], prof: dict) -> str:
                 if r["backend"] == "neural" and r["vertices"] == v and r["threads"] == t and ex:
                     lines.append(f"- {v} vertices, {t} thread(s), nets {r.get('nets') or 'sand'}: "
                                  f"neural / exact = {r['cundall'] / ex[0]['cundall']:.1f}")
+    best = max((r for r in rows if r["backend"] == "neural" and r["vertices"] == 400 and
+                r["threads"] == 2), key=lambda r: r["cundall"], default=None)
+    if best:
+        ok = "met" if best["cundall"] >= 2.5e5 else "**missed**"
+        lines += ["", f"Target neural >= 2.5e5 on 2 cores (400 vertices): {ok}, best "
+                      f"{best['cundall']:.3g} with nets {best.get('nets') or 'sand'}. Where the "
+                      "time goes is in the profile below: the nets' features and MLPs on the "
+                      "candidate and contact buffers, and the pair bookkeeping around them."]
     lines += ["", "Paper: " + "; ".join(f"{k} {v}" for k, v in PAPER.items()) + ".", "",
               "Commands:", ""] + [f"    {r['command']}" for r in rows]
     for name, p in prof.items():
