@@ -62,6 +62,7 @@ def collide(body: str, speed: float, kn: float = 1e14, dt: float | None = None,
         out = sim.run(steps, chunk=min(steps, 20_000), log=lambda m: None)
     except SimulationError as exc:
         row.update(bounded=False, failure=str(exc).split(";")[0], seconds=time.perf_counter() - t0)
+        print(json.dumps(row), flush=True)
         return row
     e = out["kinetic"] + out["elastic"]
     drift = float(np.max(np.abs(e / e[0] - 1)))
@@ -73,6 +74,7 @@ def collide(body: str, speed: float, kn: float = 1e14, dt: float | None = None,
                energy_drift=drift, max_overlap_volume_fraction=vmax / vol, depth_over_d=depth,
                out_of_range=int(out["out_of_range"].sum()), separated=bool(gap > reach * D),
                seconds=time.perf_counter() - t0)
+    print(json.dumps(row), flush=True)
     return row
 
 
@@ -147,7 +149,7 @@ def main() -> None:
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(res, indent=1))
     parts = [f"# Stability at the extremes\n\nMeasured by `python benchmarks/stability.py --out "
-             f"{args.out}` on {dt.date.today()} ({machine()}; {time.perf_counter() - t0:.0f} s). "
+             f"{args.out}{' --quick' if args.quick else ''}` on {dt.date.today()} ({machine()}; {time.perf_counter() - t0:.0f} s). "
              f"Bounded = no NaN or runaway, |energy drift| < {DRIFT_OK:g}, equivalent penetration "
              f"depth < {DEPTH_OK:g} d_eq. Undamped, frictionless two-body collisions, d_eq 1 cm, "
              "2650 kg/m3.\n"]
