@@ -1,2 +1,2 @@
-"""The DEM engine (Stage 3, in progress): Model/State, rigid-body integration, the step,
+"""The DEM engine (Stage 3): Model/State, rigid-body integration, the step,
 Scene and Simulation."""
