@@ -22,7 +22,7 @@ import numpy as np
 
 from common import machine
 
-from jaxdem.engine.scene import Scene, Simulation, SimulationError, critical_dt
+from jaxdem.engine.scene import Scene, Simulation, SimulationError, critical_dt, lens_depth
 from jaxdem.shapes import sand
 
 D = 0.01
@@ -69,23 +69,13 @@ def collide(body: str, speed: float, kn: float = 1e14, dt: float | None = None,
     vol = float(np.asarray(sim.model.mass[0])) / 2650.0
     vmax = math.sqrt(2 * float(np.max(out["elastic"])) / kn)  # one contact: E = kn V^2 / 2
     gap = np.linalg.norm(np.asarray(sim.state.x[1] - sim.state.x[0]))
-    depth = _depth(vmax, body)
+    depth = lens_depth(vmax, D)  # an equivalent depth for grains
     row.update(bounded=bool(drift < DRIFT_OK and depth < DEPTH_OK and np.isfinite(e).all()),
                energy_drift=drift, max_overlap_volume_fraction=vmax / vol, depth_over_d=depth,
                out_of_range=int(out["out_of_range"].sum()), separated=bool(gap > reach * D),
                seconds=time.perf_counter() - t0)
     print(json.dumps(row), flush=True)
     return row
-
-
-def _depth(v: float, body: str) -> float:
-    """Penetration depth / d_eq of two equal spheres whose lens has volume v (an equivalent
-    depth for grains): V = pi delta^2 (3 d - delta) / 12 with d = D."""
-    lo, hi = 0.0, D
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if math.pi * mid ** 2 * (3 * D - mid) / 12 < v else (lo, mid)
-    return lo / D
 
 
 def sweeps(quick: bool) -> dict[str, list[dict]]:

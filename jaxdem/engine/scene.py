@@ -137,15 +137,19 @@ def _masses(g: _Group) -> tuple[float, np.ndarray, float, float]:
 
 def impact_overlap(model: Model, speed: float) -> float:
     """Peak overlap depth / d of a head-on impact of two of the smallest particles (as equal
-    spheres) at `speed` each: kinetic energy of the reduced mass = the volume law's kn V^2 / 2,
-    with the lens volume V = pi delta^2 (3 d - delta) / 12."""
+    spheres) at `speed` each: kinetic energy of the reduced mass = the volume law's kn V^2 / 2."""
     k = int(np.argmin(np.asarray(model.mass)))
     d, m = float(model.d_eq[k]), float(model.mass[k])
-    v = math.sqrt(2 * 0.5 * (0.5 * m) * (2 * speed) ** 2 / float(model.kn))
+    return lens_depth(math.sqrt(2 * 0.5 * (0.5 * m) * (2 * speed) ** 2 / float(model.kn)), d)
+
+
+def lens_depth(volume: float, d: float) -> float:
+    """Overlap depth / d of two equal spheres of diameter d whose lens has `volume`
+    (V = pi delta^2 (3 d - delta) / 12, inverted by bisection)."""
     lo, hi = 0.0, d
     for _ in range(60):
         mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if math.pi * mid ** 2 * (3 * d - mid) / 12 < v else (lo, mid)
+        lo, hi = (mid, hi) if math.pi * mid ** 2 * (3 * d - mid) / 12 < volume else (lo, mid)
     return lo / d
 
 
