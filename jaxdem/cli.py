@@ -62,6 +62,12 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("dataset", help="sample contact poses and their exact geometry (paper 2.5)")
     _add_shape_args(d)
     d.add_argument("--kind", choices=["pp", "pb"], required=True)
+    d.add_argument("--shape-b", default=None,
+                   help="pp between two shapes: the cue's shape (same --n-vertices; default a copy)")
+    d.add_argument("--shape-b-seed", type=int, default=None,
+                   help="seed of the cue's sand surface (default --shape-seed)")
+    d.add_argument("--scale-b", type=float, default=1.0,
+                   help="pp between two sizes: the cue's d_eq over the object's (default 1)")
     d.add_argument("--samples", type=_positive("--samples"), required=True)
     d.add_argument("--seed", type=int, required=True)
     d.add_argument("--out", required=True, help="dataset directory (resumed if it exists)")
@@ -150,9 +156,9 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise ValueError(f"{ds.path} holds {ds.kind} samples, not {args.kind}: pass --kind {ds.kind}")
     out = Path(args.out)
     bundle = ContactNets.load(out) if (out / "meta.json").exists() else None
-    if bundle is not None and bundle.shape_hash != ds.meta["shape_hash"]:
-        raise ValueError(f"{out} holds nets for shape {bundle.shape_hash}, the data is for "
-                         f"{ds.meta['shape_hash']}: choose another --out")
+    if bundle is not None and bundle.pair_key() != ds.pair_key():
+        raise ValueError(f"{out} holds nets for shapes {bundle.pair_key()}, the data is for "
+                         f"{ds.pair_key()}: choose another --out")
     reg_w = args.reg_width or (128 if args.kind == "pp" else 64)
     cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
                       patience=args.patience, seed=args.seed, huber_delta=args.huber_delta,
@@ -165,7 +171,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     history = info.pop("history")
     meta.setdefault("training", {})[args.kind] = info
     meta["shape"] = ds.meta["shape"]
-    ContactNets(ds.shape, nets, meta).save(out)
+    if ds.meta.get("shape_b"):
+        meta["shape_b"] = ds.meta["shape_b"]
+    ContactNets(ds.shape, nets, meta, ds.shape_b, ds.scale_b).save(out)
     (out / f"epochs_{args.kind}.json").write_text(json.dumps(history, indent=1))
     last = history[-1] if history else {}
     print(f"{args.kind} nets -> {out}: {info['epochs_run']} epochs, best held-out classifier NLL "
@@ -186,9 +194,10 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     report = {}
     for d in args.data:
         ds = load_dataset(d)
-        if ds.meta["shape_hash"] != nets.shape_hash:
-            raise ValueError(f"{d} was made for shape {ds.meta['shape_hash']}, the nets for "
-                             f"{nets.shape_hash}: evaluate on data of the same shape")
+        if (ds.meta["shape_hash"] != nets.shape_hash
+                or (ds.kind == "pp" and ds.pair_key() != nets.pair_key())):
+            raise ValueError(f"{d} was made for shapes {ds.pair_key()}, the nets for "
+                             f"{nets.pair_key()}: evaluate on data of the same shapes")
         net = nets._net(ds.kind)
         report[ds.kind] = evaluate(net, ds)
         if args.plots:
@@ -207,6 +216,11 @@ def cmd_dataset(args: argparse.Namespace) -> int:
     from .data.plot import plot_dataset
 
     shape = shape_from_args(args)
+    shape_b = None
+    if args.shape_b is not None:
+        seed_b = args.shape_seed if args.shape_b_seed is None else args.shape_b_seed
+        shape_b = shape_from_args(argparse.Namespace(**{**vars(args), "shape": args.shape_b,
+                                                        "shape_seed": seed_b}))
     guide = None
     if args.guide:
         from .nets import load_nets
@@ -216,13 +230,16 @@ def cmd_dataset(args: argparse.Namespace) -> int:
         raise ValueError(f"--band {args.band} must lie in (0, 0.5)")
     summary = generate_dataset(shape, args.kind, args.samples, args.seed, args.out,
                                workers=args.workers, shard_size=args.shard_size,
-                               progress=not args.quiet, guide=guide, band=args.band)
+                               progress=not args.quiet, guide=guide, band=args.band,
+                               shape_b=shape_b, scale_b=args.scale_b)
     if args.plot:
         summary["plot"] = str(plot_dataset(load_dataset(args.out), args.plot))
     if args.json:
         print(json.dumps(summary, indent=1))
         return 0
-    print(f"{summary['shape']} ({summary['n_vertices']} v, hash {summary['shape_hash']}) "
+    pair = (f" against {summary['shape_b'] or summary['shape']} x {summary['scale_b']:g}"
+            if summary["shape_b"] or summary["scale_b"] != 1.0 else "")
+    print(f"{summary['shape']} ({summary['n_vertices']} v, hash {summary['shape_hash']}){pair} "
           f"{summary['kind']}: {summary['samples']} samples in {args.out}")
     print(f"  contact fraction {summary['contact_fraction']:.4f}; new samples "
           f"{summary['new_samples']} in {summary['seconds']:.1f} s = "

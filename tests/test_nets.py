@@ -154,7 +154,7 @@ def test_boundary_guided_dataset(data, tmp_path):
         paper.outputs["volume"][paper.outputs["flag"]])
     both = concat_datasets([paper, g])
     assert len(both) == len(paper) + 600 and len(both.meta["parts"]) == 2
-    with pytest.raises(ValueError, match="one shape and kind"):
+    with pytest.raises(ValueError, match="one shape .pair, size ratio. and kind"):
         concat_datasets([paper, load_dataset(root / "pb")])
     other, _ = train(load_dataset(root / "pp"), TrainConfig(epochs=2, **FAST), progress=False)
     with pytest.raises(ValueError, match="different dataset"):  # resuming with other guide nets

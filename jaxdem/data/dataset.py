@@ -3,7 +3,8 @@
 Layout of a dataset directory:
     meta.json          shape hash and description, kind, seed, sampler version, feature names,
                        sampling bounds, sample and shard counts
-    shape.npz          the canonical mesh the samples were made with
+    shape.npz          the canonical mesh the samples were made with (the object A)
+    shape_b.npz        pp between two shapes: the cue B's mesh (size d_B / d_A = meta scale_b)
     shard_00000.npz    inputs (n, k) and one array per output field, written atomically
 
 Shard k depends only on (seed, kind, k) (and, for a boundary-guided dataset, on the guide nets),
@@ -62,9 +63,11 @@ def _shard_sizes(samples: int, shard_size: int) -> list[int]:
     return [shard_size] * full + ([rest] if rest else [])
 
 
-def compute_outputs(shape: Shape, kind: str, inputs: NDArray) -> dict[str, NDArray]:
-    """Exact contact fields for sampled inputs, in this process."""
-    k = _kernel(shape, None, 1.0)
+def compute_outputs(shape: Shape, kind: str, inputs: NDArray, shape_b: Shape | None = None,
+                    scale_b: float = 1.0) -> dict[str, NDArray]:
+    """Exact contact fields for sampled inputs, in this process (pp: cue B = shape_b scaled by
+    scale_b, default a copy of A)."""
+    k = _kernel(shape, shape_b, float(scale_b))
     if kind == "pp":
         rows = [k.pair(m) for m in _pose_matrices(inputs[:, :3], inputs[:, 3:7])]
     else:
@@ -99,10 +102,10 @@ def guided_inputs(guide, kind: str, seed: int, index: int, n: int, bounds, band:
 
 def _make_shard(job: tuple) -> tuple[int, int, int]:
     """Worker: compute and atomically write shard `index`; returns (index, n, contacts)."""
-    shape, kind, seed, index, n, bounds, out, inputs = job
+    shape, shape_b, scale_b, kind, seed, index, n, bounds, out, inputs = job
     if inputs is None:
         inputs = _paper_inputs(kind, seed, index, n, bounds)
-    outputs = compute_outputs(shape, kind, inputs)
+    outputs = compute_outputs(shape, kind, inputs, shape_b, scale_b)
     _atomic_write(shard_path(Path(out), index),
                   lambda fh: np.savez(fh, inputs=inputs, **outputs))
     return index, n, int(outputs["flag"].sum())
@@ -117,8 +120,8 @@ def _shard_ok(path: Path, n: int) -> bool:
 
 
 def _meta(shape: Shape, kind: str, samples: int, seed: int, shard_size: int,
-          guide: dict | None) -> dict[str, Any]:
-    bounds = pp_bounds(shape) if kind == "pp" else pb_bounds(shape)
+          guide: dict | None, shape_b: Shape | None = None, scale_b: float = 1.0) -> dict[str, Any]:
+    bounds = pp_bounds(shape, shape_b, scale_b) if kind == "pp" else pb_bounds(shape)
     return {
         "format": "jaxdem-contact-dataset/1", "kind": kind, "seed": int(seed),
         "samples": int(samples), "shard_size": int(shard_size),
@@ -126,33 +129,45 @@ def _meta(shape: Shape, kind: str, samples: int, seed: int, shard_size: int,
         "shape_hash": shape.hash, "n_vertices": shape.n_vertices, "shape": shape.describe(),
         "input_names": INPUTS[kind], "output_names": OUTPUT_COLUMNS, "bounds": list(bounds),
         "frame": "object particle canonical frame, unit size (d_eq = 1)",
+        "shape_b_hash": None if shape_b is None else shape_b.hash, "scale_b": float(scale_b),
+        "shape_b": None if shape_b is None else shape_b.describe(),
     }
 
 
-_IDENTITY_KEYS = ("format", "kind", "seed", "shard_size", "sampler_version", "shape_hash", "guide")
+_IDENTITY_KEYS = ("format", "kind", "seed", "shard_size", "sampler_version", "shape_hash", "guide",
+                  "shape_b_hash", "scale_b")
 GUIDED_VERSION = f"{SAMPLER_VERSION}+boundary-guided/v1"
 
 
 def generate_dataset(shape: Shape, kind: str, samples: int, seed: int, out: str | Path,
                      workers: int | None = None, shard_size: int = 5000,
-                     progress: bool = True, guide=None, band: float = 0.02) -> dict[str, Any]:
+                     progress: bool = True, guide=None, band: float = 0.02,
+                     shape_b: Shape | None = None, scale_b: float = 1.0) -> dict[str, Any]:
     """Make (or resume) a dataset; returns a summary (contact fraction, ranges, samples/s).
 
-    `guide`: ContactNets of this shape; keep only poses its classifier is unsure about.
+    `guide`: ContactNets of this pair; keep only poses its classifier is unsure about.
+    `shape_b`, `scale_b`: pp between two species, the cue B of shape_b (default a copy of A) at
+    size d_B / d_A = scale_b; poses stay in A's unit frame.
     """
     if kind not in KINDS:
         raise ValueError(f"unknown kind {kind!r}: use 'pp' (particle-particle) or 'pb' (boundary)")
     if samples <= 0 or shard_size <= 0:
         raise ValueError(f"samples ({samples}) and shard size ({shard_size}) must be positive")
+    if not scale_b > 0:
+        raise ValueError(f"scale_b = d_B / d_A must be positive, got {scale_b}")
+    if kind == "pb" and (shape_b is not None or scale_b != 1.0):
+        raise ValueError("a second shape or size applies to pair (pp) data only: a wall has neither")
+    if shape_b is not None and shape_b.hash == shape.hash:
+        shape_b = None  # one shape at two sizes
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     if guide is not None:
-        guide.check_shape(shape)
+        guide.check_pair(shape, shape_b, scale_b)
     guide_id = None if guide is None else {"nets": guide.digest(), "band": float(band)}
-    meta = _meta(shape, kind, samples, seed, shard_size, guide_id)
+    meta = _meta(shape, kind, samples, seed, shard_size, guide_id, shape_b, scale_b)
     old = out / "meta.json"
     if old.exists():
-        prev = json.loads(old.read_text())
+        prev = {"shape_b_hash": None, "scale_b": 1.0, **json.loads(old.read_text())}
         diff = [k for k in _IDENTITY_KEYS if prev.get(k) != meta[k]]
         if diff:
             raise ValueError(f"{out} already holds a different dataset (differs in {', '.join(diff)}): "
@@ -162,13 +177,15 @@ def generate_dataset(shape: Shape, kind: str, samples: int, seed: int, out: str 
     _write_json(old, meta)
     if not (out / "shape.npz").exists():
         _atomic_write(out / "shape.npz", shape.save)
+    if shape_b is not None and not (out / "shape_b.npz").exists():
+        _atomic_write(out / "shape_b.npz", shape_b.save)
 
     sizes = _shard_sizes(samples, shard_size)
     todo = [(i, n) for i, n in enumerate(sizes) if not _shard_ok(shard_path(out, i), n)]
     for extra in sorted(out.glob("shard_*.npz"))[len(sizes):]:
         extra.unlink()  # the dataset was made larger before
     done = samples - sum(n for _, n in todo)
-    jobs = [(shape, kind, seed, i, n, meta["bounds"], str(out),
+    jobs = [(shape, shape_b, float(scale_b), kind, seed, i, n, meta["bounds"], str(out),
              None if guide is None else guided_inputs(guide, kind, seed, i, n, meta["bounds"], band))
             for i, n in todo]
     w = max(1, min(default_workers() if workers is None else int(workers), len(jobs)))
@@ -212,6 +229,21 @@ class Dataset:
     def shape(self) -> Shape:
         return Shape.load(self.path / "shape.npz")
 
+    @property
+    def shape_b(self) -> Shape | None:
+        """The cue's shape of pair data between two shapes (None: a copy of `shape`)."""
+        return Shape.load(self.path / "shape_b.npz") if self.meta.get("shape_b_hash") else None
+
+    @property
+    def scale_b(self) -> float:
+        """d_B / d_A of pair data (1 for one size)."""
+        return float(self.meta.get("scale_b", 1.0))
+
+    def pair_key(self) -> tuple[str, str, float]:
+        """(shape A, shape B, d_B / d_A) hashes: what nets trained on this data apply to."""
+        return (self.meta["shape_hash"], self.meta.get("shape_b_hash") or self.meta["shape_hash"],
+                self.scale_b)
+
     def __len__(self) -> int:
         return len(self.inputs)
 
@@ -245,10 +277,10 @@ def concat_datasets(datasets: list[Dataset]) -> Dataset:
     boundary-guided); meta is the first's, with `parts` describing each."""
     first = datasets[0]
     for d in datasets[1:]:
-        if (d.kind, d.meta["shape_hash"]) != (first.kind, first.meta["shape_hash"]):
-            raise ValueError(f"{d.path} holds {d.kind} data for shape {d.meta['shape_hash']}, "
-                             f"{first.path} {first.kind} for {first.meta['shape_hash']}: "
-                             "combine only datasets of one shape and kind")
+        if (d.kind, d.pair_key()) != (first.kind, first.pair_key()):
+            raise ValueError(f"{d.path} holds {d.kind} data for shapes {d.pair_key()}, "
+                             f"{first.path} {first.kind} for {first.pair_key()}: "
+                             "combine only datasets of one shape (pair, size ratio) and kind")
     if len(datasets) == 1:
         return first
     parts = [{k: d.meta.get(k) for k in ("seed", "samples", "sampler_version", "guide")}
@@ -271,4 +303,5 @@ def summarize(ds: Dataset) -> dict[str, Any]:
             ranges[col] = [float(x[:, j].min()), float(x[:, j].max())] if len(x) else [0.0, 0.0]
     return {"path": str(ds.path), "kind": ds.kind, "samples": len(ds), "shape": ds.meta["shape"]["name"],
             "n_vertices": ds.meta["n_vertices"], "shape_hash": ds.meta["shape_hash"],
+            "shape_b": (ds.meta.get("shape_b") or {}).get("name"), "scale_b": ds.scale_b,
             "contact_fraction": float(flag.mean()), "ranges": ranges}

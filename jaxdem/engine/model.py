@@ -58,7 +58,9 @@ class Model:
     pb_params: Any = None
     pp_backend: str | None = None  # "sphere" | "neural" | "exact" | None
     pb_backend: str | None = None
-    pp_static: Any = None  # hashable constants: (kind table [a][b], per-kind nets or shapes)
+    # hashable constants: exact (kind table [a][b], per-kind (shape A, shape B, d_B/d_A), workers);
+    # neural (table, per-kind graphdefs, the fallback's kinds, workers, per-kind reversed flags)
+    pp_static: Any = None
     pb_static: Any = None  # per species: the nets' graph definition or the shape
     fallback: str | None = None  # "exact": neural contacts beyond the training range get exact geometry
     history_slots: int = 12  # tangential springs kept per particle (partners j > i)

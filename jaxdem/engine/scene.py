@@ -539,10 +539,13 @@ def _backend_constants(species: list, pp: str | None, pb: str | None, nets, work
         from flax import nnx
 
         if pp == "neural":
-            split = [nnx.split(_pair_nets(species[a], species[b], nets).nets["pp"]) for a, b in kinds]
+            found = [_pair_nets(species[a], species[b], nets) for a, b in kinds]
+            split = [nnx.split(x.nets["pp"]) for x, _ in found]
+            flips = tuple(rev for _, rev in found)
+            oriented = [(b, a) if rev else (a, b) for (a, b), rev in zip(kinds, flips)]
             exact_kinds = tuple((species[a][0], species[b][0], species[b][1] / species[a][1])
-                                for a, b in kinds)  # the fallback's
-            pp_static = (table, tuple(g for g, _ in split), exact_kinds, int(workers))
+                                for a, b in oriented)  # the fallback's, oriented as the nets
+            pp_static = (table, tuple(g for g, _ in split), exact_kinds, int(workers), flips)
             pp_params = tuple(p for _, p in split)
         if pb == "neural":
             split = [nnx.split(_shape_nets(shape, nets).nets["pb"]) for shape, _ in species]
@@ -552,13 +555,27 @@ def _backend_constants(species: list, pp: str | None, pb: str | None, nets, work
 
 
 def _pair_nets(a: tuple, b: tuple, nets):
-    """pp nets of a species pair: trained for two copies of one shape at one size."""
-    if a != b:
-        raise ValueError(
-            f"no pair nets for {a[0].name} (d_eq {a[1]:g}) against {b[0].name} (d_eq {b[1]:g}): "
-            "the nets are trained for two copies of one shape at one size; use backend='exact' "
-            "for scenes of several shapes or sizes")
-    return _shape_nets(a[0], nets)
+    """(pp nets, reversed) of species a against b: a's own nets for two copies at one size, else
+    pair nets trained for (a, b, d_b / d_a), or for (b, a, d_a / d_b) (reversed: b is the
+    object), from `nets` or the shipped ones."""
+    from ..nets import ContactNets
+    from ..nets.bundle import pretrained, pretrained_pair
+
+    if a == b:
+        return _shape_nets(a[0], nets), False
+    (sa, da), (sb, db) = a, b
+    given = [nets] if isinstance(nets, ContactNets) else list(nets or [])
+    for rev, (x, y, s) in ((False, (sa, sb, db / da)), (True, (sb, sa, da / db))):
+        for bundle in given:
+            if bundle.is_pair and "pp" in bundle.nets and bundle.matches(x, y, s):
+                return bundle, rev
+    hit = pretrained_pair(sa, sb, db / da)
+    if hit is not None:
+        return pretrained(hit[0]), hit[1]
+    raise ValueError(
+        f"no pair nets for {sa.name} (d_eq {da:g}) against {sb.name} (d_eq {db:g}): make them with "
+        f"`jaxdem dataset --shape {sa.name} --shape-b {sb.name} --scale-b {db / da:g} --kind pp ...` "
+        "and `jaxdem train`, pass them as nets=[...], or use backend='exact'")
 
 
 def _shape_nets(shape: Shape, nets):
@@ -569,11 +586,12 @@ def _shape_nets(shape: Shape, nets):
     given = [nets] if isinstance(nets, ContactNets) else list(nets or [])
     if not all(isinstance(x, ContactNets) for x in given):
         raise ValueError("nets= must be a ContactNets bundle or a list of them")
-    for x in given:
+    own = [x for x in given if not x.is_pair]
+    for x in own:
         if x.shape_hash == shape.hash:
             return x
-    if given and len(given) == 1:
-        given[0].check_shape(shape)  # names both hashes
+    if own and len(given) == 1:
+        own[0].check_shape(shape)  # names both hashes
     name = pretrained_for(shape)
     if name is None:
         raise ValueError(f"no nets for shape {shape.name} ({shape.hash}): pass nets= "

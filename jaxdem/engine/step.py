@@ -79,14 +79,17 @@ def _pair_rows(model: Model, state: State, i: Array, j: Array, cand: Array, caps
     """Contact rows of the pair slots (P,): fields with the normal from i to j, and each row's
     i and j, plus buffer needs. The sphere and exact backends give one row per slot; the neural
     one a compacted buffer of predicted contacts per kind. The object of a pair is its lower
-    species (kinds are (a <= b)); swapped rows flip the normal."""
+    species (kinds are (a <= b)), or the higher where the kind's pair nets were trained that way
+    round; swapped rows flip the normal."""
     if model.pp_backend == "sphere":
         g = sphere.sphere_pair(state.x[i], state.x[j], 0.5 * model.d_eq[i], 0.5 * model.d_eq[j])
         g.update(flag=g["flag"] & cand, i=i, j=j)
         return g, {}
+    kind = jnp.asarray(model.pp_static[0], jnp.int32)[model.species[i], model.species[j]]
     swap = model.species[i] > model.species[j]
+    if model.pp_backend == "neural":  # pair nets trained with the higher species as object
+        swap = swap ^ jnp.asarray(model.pp_static[4], bool)[kind]
     a, b = jnp.where(swap, j, i), jnp.where(swap, i, j)
-    kind = jnp.asarray(model.pp_static[0], jnp.int32)[model.species[a], model.species[b]]
     xa, qa, xb, qb, da = state.x[a], state.q[a], state.x[b], state.q[b], model.d_eq[a]
     need = {}
     if model.pp_backend == "exact":
@@ -107,7 +110,7 @@ def _pair_rows(model: Model, state: State, i: Array, j: Array, cand: Array, caps
         if model.fallback == "exact":  # beyond the training range: exact geometry, when any
             rows = jnp.concatenate(lives) & deep[src]
             exact_g = jax.lax.cond(jnp.any(rows), lambda: exact.pair_geometry(
-                model.pp_static[2:], xa[src], qa[src], xb[src], qb[src], da[src], kind[src], rows),
+                model.pp_static[2:4], xa[src], qa[src], xb[src], qb[src], da[src], kind[src], rows),
                 lambda: jax.tree.map(jnp.zeros_like, g))
             g = _where(rows, exact_g, g)
     else:

@@ -3,6 +3,7 @@
 Layout of a checkpoint directory:
     meta.json   shape hash, per-kind architecture, training description and metrics
     shape.npz   the canonical mesh the nets were trained for (the engine needs its mass properties)
+    shape_b.npz pair nets between two shapes: the cue B's mesh (meta: shape_b_hash, scale_b)
     pp/, pb/    orbax checkpoints of each ContactNet's state (weights and normalisation)
 
 Shipped nets live in `jaxdem/nets/pretrained/<name>/`; `pretrained(name)` loads them.
@@ -29,15 +30,39 @@ FORMAT = "jaxdem-contact-nets/2"  # /2: features use the meshes stored in the ne
 
 @dataclass
 class ContactNets:
-    """Nets for one shape. `predict_pair` / `predict_plane` are pure JAX (jit- and vmap-able)."""
+    """Nets for one shape (pp and pb), or pair nets (pp only) between an object of `shape` and a
+    cue of `shape_b` (None: a copy of `shape`) at size ratio scale_b = d_B / d_A.
+    `predict_pair` / `predict_plane` are pure JAX (jit- and vmap-able)."""
 
     shape: Shape
     nets: dict[str, ContactNet]
     meta: dict[str, Any] = field(default_factory=dict)
+    shape_b: Shape | None = None
+    scale_b: float = 1.0
 
     @property
     def shape_hash(self) -> str:
         return self.shape.hash
+
+    @property
+    def is_pair(self) -> bool:
+        """Nets between two species (another shape or another size)."""
+        return self.shape_b is not None or self.scale_b != 1.0
+
+    def pair_key(self) -> tuple[str, str, float]:
+        """(shape A, shape B, d_B / d_A) hashes of the pairs the pp nets were trained on."""
+        return (self.shape.hash, (self.shape_b or self.shape).hash, float(self.scale_b))
+
+    def matches(self, shape_a: Shape, shape_b: Shape, scale_b: float) -> bool:
+        """Whether the pp nets apply to object shape_a against cue shape_b of size ratio scale_b."""
+        return (self.pair_key()[:2] == (shape_a.hash, shape_b.hash)
+                and abs(self.scale_b - scale_b) <= 1e-6 * scale_b)
+
+    def check_pair(self, shape_a: Shape, shape_b: Shape | None, scale_b: float) -> None:
+        if not self.matches(shape_a, shape_b or shape_a, scale_b):
+            raise ValueError(f"nets were trained for pairs {self.pair_key()}, not "
+                             f"{(shape_a.hash, (shape_b or shape_a).hash, scale_b)}: use nets of "
+                             "the same shapes and size ratio")
 
     def predict_pair(self, rel_pos: jax.Array, rel_quat: jax.Array) -> dict[str, jax.Array]:
         """B's pose in A's unit frame -> flag probability, volume, area, point, normal."""
@@ -81,9 +106,17 @@ class ContactNets:
             io.save(path / kind, nnx.state(net), force=True)
         io.wait_until_finished()
         self.shape.save(path / "shape.npz")
+        if self.shape_b is not None:
+            self.shape_b.save(path / "shape_b.npz")
+        if self.is_pair and set(self.nets) != {"pp"}:
+            raise ValueError("pair nets between two species hold a pp model only (walls see one "
+                             "shape: use that shape's own nets)")
         meta = {**self.meta, "format": FORMAT, "shape_hash": self.shape_hash,
+                "shape_b_hash": None if self.shape_b is None else self.shape_b.hash,
+                "scale_b": float(self.scale_b),
                 "kinds": {k: {"cls": _cfg(n.classifier), "reg": _cfg(n.regressor),
-                              "table_shape": list(n.table_a[...].shape)}
+                              "table_shape": list(n.table_a[...].shape),
+                              "table_b": n.table_b is not None}
                           for k, n in self.nets.items()}}
         tmp = path / ".meta.json.tmp"
         tmp.write_text(json.dumps(meta, indent=1, sort_keys=True))
@@ -103,15 +136,17 @@ class ContactNets:
             raise ValueError(f"{path} holds nets of format {meta.get('format')!r} (or no shape.npz), "
                              f"this version reads {FORMAT!r}: retrain with `jaxdem train`")
         stored = Shape.load(path / "shape.npz")
+        stored_b = Shape.load(path / "shape_b.npz") if meta.get("shape_b_hash") else None
         io = ocp.StandardCheckpointer()
         nets = {}
         for kind, cfg in meta["kinds"].items():
             c, r = NetConfig(**cfg["cls"]), NetConfig(**cfg["reg"])
             blank = np.zeros(cfg["table_shape"], np.float32)  # values come from the checkpoint
-            abstract = nnx.eval_shape(lambda: ContactNet(kind, c, r, nnx.Rngs(0), blank))
+            blank_b = blank if cfg.get("table_b") else None
+            abstract = nnx.eval_shape(lambda: ContactNet(kind, c, r, nnx.Rngs(0), blank, blank_b))
             gdef, state = nnx.split(abstract)
             nets[kind] = nnx.merge(gdef, io.restore(path / kind, state))
-        out = cls(stored, nets, meta)
+        out = cls(stored, nets, meta, stored_b, float(meta.get("scale_b", 1.0)))
         if shape is not None:
             out.check_shape(shape)
         return out
@@ -128,8 +163,24 @@ def available_pretrained() -> list[str]:
 def pretrained_for(shape: Shape) -> str | None:
     """Name of the shipped nets trained for this mesh (matched by content hash), if any."""
     for name in available_pretrained():
-        if json.loads((PRETRAINED_DIR / name / "meta.json").read_text())["shape_hash"] == shape.hash:
+        meta = json.loads((PRETRAINED_DIR / name / "meta.json").read_text())
+        if meta["shape_hash"] == shape.hash and not meta.get("shape_b_hash") \
+                and meta.get("scale_b", 1.0) == 1.0:
             return name
+    return None
+
+
+def pretrained_pair(shape_a: Shape, shape_b: Shape, scale_b: float) -> tuple[str, bool] | None:
+    """(name, reversed) of shipped pair nets for object shape_a against cue shape_b at size ratio
+    scale_b; reversed: they were trained with the roles swapped (B the object, ratio 1/scale_b)."""
+    for name in available_pretrained():
+        meta = json.loads((PRETRAINED_DIR / name / "meta.json").read_text())
+        key = (meta["shape_hash"], meta.get("shape_b_hash") or meta["shape_hash"],
+               float(meta.get("scale_b", 1.0)))
+        for rev, (a, b, s) in ((False, (shape_a, shape_b, scale_b)),
+                               (True, (shape_b, shape_a, 1.0 / scale_b))):
+            if key[:2] == (a.hash, b.hash) and abs(key[2] - s) <= 1e-6 * s and "pp" in meta["kinds"]:
+                return name, rev
     return None
 
 

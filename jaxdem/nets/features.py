@@ -103,6 +103,23 @@ def direction_table(vertices, faces, n: int = TABLE_N) -> np.ndarray:
     return np.concatenate(rows).reshape(6, n + 1, n + 1, len(CHANNELS)).astype(np.float32)
 
 
+def scaled_table(table: np.ndarray, scale: float) -> np.ndarray:
+    """The table of the same shape at `scale` times the size: rho and h scale, normals do not.
+    A cue B of size d_B seen in A's unit frame has B's unit table scaled by d_B / d_A."""
+    out = np.array(table, np.float32, copy=True)
+    out[..., :2] *= scale
+    return out
+
+
+def pair_table(shape_a, shape_b=None, scale_b: float = 1.0, n: int = TABLE_N):
+    """(table A, table B or None) of a pair's features; None when B is a same-size copy of A."""
+    ta = direction_table(shape_a.vertices, shape_a.faces, n)
+    if shape_b is None and scale_b == 1.0:
+        return ta, None
+    tb = ta if shape_b is None else direction_table(shape_b.vertices, shape_b.faces, n)
+    return ta, scaled_table(tb, scale_b)
+
+
 def lookup(table: jax.Array, d: jax.Array) -> jax.Array:
     """Bilinear table values (..., 5) along unit directions d (..., 3); the normal channels are
     renormalised."""

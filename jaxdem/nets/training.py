@@ -23,7 +23,7 @@ import optax
 from flax import nnx
 
 from ..data import Dataset
-from .features import direction_table
+from .features import pair_table
 from .model import TARGETS, ContactNet, NetConfig, default_configs
 
 MAE_FEATURES = {"pp": ["volume", "area", "point_x", "point_y", "point_z",
@@ -117,7 +117,7 @@ def train(ds: Dataset, cfg: TrainConfig = TrainConfig(), ckpt: str | Path | None
     cls_cfg, reg_cfg = cfg.cls or default_configs(kind)[0], cfg.reg or default_configs(kind)[1]
     shape = ds.shape
     net = ContactNet(kind, cls_cfg, reg_cfg, nnx.Rngs(cfg.seed),
-                     direction_table(shape.vertices, shape.faces))
+                     *pair_table(shape, ds.shape_b, ds.scale_b))
     f, lab, y = features_targets(ds, net)
     tr, va = split_indices(len(f), cfg.holdout, cfg.seed)
     trc, vac = tr[lab[tr] == 1], va[lab[va] == 1]
@@ -197,7 +197,8 @@ def train(ds: Dataset, cfg: TrainConfig = TrainConfig(), ckpt: str | Path | None
             "history": state["history"],
             "train_samples": int(len(tr)), "holdout_samples": int(len(va)),
             "data": {k: ds.meta[k] for k in ("kind", "seed", "samples", "sampler_version",
-                                             "shape_hash", "n_vertices", "parts") if k in ds.meta}}
+                                             "shape_hash", "n_vertices", "parts", "shape_b_hash", "scale_b")
+                     if k in ds.meta}}
     return net, info
 
 
