@@ -404,3 +404,38 @@ def test_cli_bench_cundall_prints_json_and_caches_the_packing(tmp_path, monkeypa
         assert m["cundall"] == pytest.approx(3 * 60 / m["seconds"])
         assert m["wall_contacts"] >= 55 and m["contacts_per_particle"] > 0.1  # settled on the floor
     assert len(list(tmp_path.glob("packed_*.npz"))) == 1  # made once, shared by both backends
+
+
+def test_tangential_springs_follow_their_pairs_across_neighbour_rebuilds():
+    """Springs are stored per neighbour slot and carried by pair: a frictional cloud gives the
+    same trajectory with a small skin (frequent rebuilds, slots reshuffled) as with a large one."""
+    from jaxdem.engine.step import carry_history
+
+    rng = np.random.default_rng(5)
+    grid = np.stack(np.meshgrid(*[np.arange(3)] * 3, indexing="ij"), -1).reshape(-1, 3) * 1.01 * D
+    v0, w0 = rng.normal(0, 0.2, (27, 3)), rng.normal(0, 40, (27, 3))
+    runs = []
+    for skin in (0.01 * D, 0.5 * D):
+        sc = Scene(gravity=(0, 0, 0), kn=1e14, kt=1e9, mu=0.5, damping=0.0)
+        sc.add_spheres(D, grid, velocities=v0, omegas=w0)
+        sim = Simulation(sc, dt=2e-6, skin=skin)
+        rebuilt = []
+        for _ in range(4):
+            ref = np.asarray(sim.nbrs.reference_position)
+            out = sim.run(500, chunk=500)
+            rebuilt.append(not np.array_equal(ref, np.asarray(sim.nbrs.reference_position)))
+        assert out["contacts_pp"].max() >= 5 and np.abs(np.asarray(sim.state.hist_f)).max() > 0
+        runs.append((sim, rebuilt))
+    (small, rb_small), (large, rb_large) = runs
+    assert any(rb_small) and not any(rb_large)
+    np.testing.assert_allclose(np.asarray(small.state.x), np.asarray(large.state.x), atol=1e-13)
+    np.testing.assert_allclose(np.asarray(small.state.v), np.asarray(large.state.v), atol=1e-10)
+    # direct: a permuted slot list with a new pair keeps every spring with its pair
+    s = large.state
+    live = np.flatnonzero(np.abs(np.asarray(s.hist_f)).sum(1) > 0)
+    idx = np.asarray(s.hist_ij)[:, live]
+    perm = rng.permutation(len(live))
+    new = np.concatenate([idx[:, perm], [[26], [27]]], axis=1)  # (26, pad): padding slot
+    moved = carry_history(s, jax.numpy.asarray(new), 27)
+    np.testing.assert_array_equal(np.asarray(moved.hist_f)[:-1], np.asarray(s.hist_f)[live][perm])
+    assert not np.asarray(moved.hist_f)[-1].any()

@@ -46,7 +46,7 @@ def pair_kind(graphdef, params, x_a: Array, q_a: Array, x_b: Array, q_b: Array, 
     feats = net.features(jnp.concatenate([rel, q_rel], -1).astype(dt))
     contact = live_c & ((net.log_probs(feats)[..., 1] > jnp.log(0.5)) | sure[at_c])
     _, at_k, live_k = compact(contact, caps[1])
-    pred = net.predict(feats[at_k])
+    pred = net.regress(feats[at_k])
     src = at_c[at_k]
     out = {k: v.astype(x_a.dtype) for k, v in
            _fields(pred, x_a[src], quat_to_matrix(q_a[src]), d_a[src]).items()}

@@ -4,7 +4,7 @@ Model: what does not change during a run — per-particle mass, principal inerti
 bounding radius, materials, gravity, dt, wall normals, and the static choice of contact backends
 (meta fields: changing them recompiles). State: positions, quaternions (body -> world), velocities,
 body-frame angular momenta, the forces of the last evaluation (kick-drift-kick), tangential
-spring history keyed by partner id, wall positions and velocities, time and step count.
+spring history per neighbour slot (carried by pair over rebuilds), wall positions and velocities, time and step count.
 SI units throughout; float64 state (positions ~0.1 m move by ~1e-7 m per step).
 """
 
@@ -63,7 +63,6 @@ class Model:
     pp_static: Any = None
     pb_static: Any = None  # per species: the nets' graph definition or the shape
     fallback: str | None = None  # "exact": neural contacts beyond the training range get exact geometry
-    history_slots: int = 12  # tangential springs kept per particle (partners j > i)
 
     @property
     def n(self) -> int:
@@ -74,7 +73,7 @@ class Model:
         return self.wall_normal.shape[0]
 
 
-@_pytree(data=("x", "q", "v", "pi", "force", "torque", "hist_j", "hist_f", "hist_w", "wall_x",
+@_pytree(data=("x", "q", "v", "pi", "force", "torque", "hist_ij", "hist_f", "hist_w", "wall_x",
                "wall_v", "wall_force", "wall_on", "t", "step", "stats"))
 @dataclass(frozen=True)
 class State:
@@ -84,8 +83,8 @@ class State:
     pi: Array  # (N, 3) body-frame angular momentum
     force: Array  # (N, 3) last evaluated total force (incl. gravity, damping excluded)
     torque: Array  # (N, 3) world frame
-    hist_j: Array  # (N, K) partner ids j > i of stored tangential springs (-1: empty)
-    hist_f: Array  # (N, K, 3) springs: tangential force on j
+    hist_ij: Array  # (2, P) the pair (i, j) of each neighbour slot whose spring hist_f holds
+    hist_f: Array  # (P, 3) pair springs: tangential force on j
     hist_w: Array  # (N, W, 3) particle-wall springs: tangential force on the particle
     wall_x: Array  # (W, 3) a point of each wall
     wall_v: Array  # (W, 3) prescribed wall velocities
@@ -100,16 +99,16 @@ class State:
 
 
 def zeros_state(x: Array, q: Array, v: Array, omega_body: Array, inertia: Array, wall_x: Array,
-                wall_v: Array, slots: int) -> State:
+                wall_v: Array) -> State:
     """A State at rest in its history; angular momentum from a body-frame angular velocity."""
     n, w = x.shape[0], wall_x.shape[0]
     z = jnp.zeros((n, 3), x.dtype)
     stats = {"contacts_pp": jnp.zeros((), jnp.int32), "contacts_pb": jnp.zeros((), jnp.int32),
-             "history_dropped": jnp.zeros((), jnp.int32), "elastic": jnp.zeros((), x.dtype),
+             "elastic": jnp.zeros((), x.dtype),
              "out_of_range": jnp.zeros((), jnp.int32),
              **{f"need_{k}": jnp.zeros((), jnp.int32) for k in ("candidates", "contacts", "walls")}}
     return State(x=x, q=q, v=v, pi=omega_body * inertia, force=z, torque=z,
-                 hist_j=jnp.full((n, slots), -1, jnp.int32), hist_f=jnp.zeros((n, slots, 3), x.dtype),
+                 hist_ij=jnp.full((2, 1), n, jnp.int32), hist_f=jnp.zeros((1, 3), x.dtype),
                  hist_w=jnp.zeros((n, w, 3), x.dtype),
                  wall_x=wall_x, wall_v=wall_v, wall_force=jnp.zeros((w, 3), x.dtype),
                  wall_on=jnp.ones((w,), x.dtype),

@@ -30,7 +30,7 @@ from ..data.sampling import INNER_FRACTION
 from ..shapes import Shape
 from .model import Model, State, zeros_state
 from .rigid import kinetic_energy
-from .step import step
+from .step import carry_history, step
 
 
 @dataclass
@@ -261,7 +261,7 @@ class Simulation:
         w = np.concatenate([g.w for g in scene.groups])
         state = zeros_state(f(x), f(q), f(v), f(w), model.inertia,
                             f(np.array([w_[0] for w_ in walls]).reshape(-1, 3)),
-                            f(np.array([w_[2] for w_ in walls]).reshape(-1, 3)), model.history_slots)
+                            f(np.array([w_[2] for w_ in walls]).reshape(-1, 3)))
         return model, state
 
     def _neighbours(self, extents=None):
@@ -307,11 +307,14 @@ class Simulation:
     # ---- running ----------------------------------------------------------------------------
     def _chunk_fn(self, steps: int):
         key = (steps, self.caps, jax.tree.structure(self.nbrs),
-               None if self.nbrs is None else self.nbrs.idx.shape)
+               None if self.nbrs is None else self.nbrs.idx.shape, self.state.hist_ij.shape)
         if key not in self._chunks:
             cap = self.caps
 
             def run(model, state, nbrs):
+                if nbrs is not None:  # springs onto the slots of a reallocated list
+                    state = carry_history(state, nbrs.idx, model.n)
+
                 def body(carry, _):
                     s, nb = carry
                     s, nb = step(model, s, nb, cap)
@@ -444,7 +447,8 @@ class Simulation:
         io.save(path / "state", self.state, force=True)
         io.wait_until_finished()
         meta = {"capacity": self.capacity, "n": self.model.n, "dt": float(self.model.dt),
-                "neighbour_capacity": None if self.nbrs is None else int(self.nbrs.idx.shape[1])}
+                "neighbour_capacity": None if self.nbrs is None else int(self.nbrs.idx.shape[1]),
+                "history_slots": int(self.state.hist_f.shape[0])}
         tmp = path / ".sim.json.tmp"
         tmp.write_text(json.dumps(meta))
         os.replace(tmp, path / "sim.json")
@@ -462,7 +466,10 @@ class Simulation:
             raise ValueError(f"{path} holds {meta['n']} particles, this scene {self.model.n}: "
                              "restore into a Simulation of the same scene")
         with jax.enable_x64(self.dtype == jnp.float64):
-            self.state = ocp.StandardCheckpointer().restore(path / "state", self.state)
+            k = meta["history_slots"]  # the pair springs of the saved neighbour slots
+            target = self.state.replace(hist_ij=jnp.zeros((2, k), jnp.int32),
+                                        hist_f=jnp.zeros((k, 3), self.state.hist_f.dtype))
+            self.state = ocp.StandardCheckpointer().restore(path / "state", target)
             self.capacity = dict(meta["capacity"])
             if self.nbrs is not None:
                 base = int(self.allocate_neighbours(self.state.x, 0).idx.shape[1])
@@ -487,10 +494,10 @@ class Simulation:
 
 
 def _bucket(n: int) -> int:
-    """The smallest of 4, 5, 6, 7 x 2^k at least n: buffer sizes within 25 % of the need, few
-    distinct sizes (each one compiles once)."""
-    k = max(0, int(n).bit_length() - 3)
-    for m in (4, 5, 6, 7, 8):
+    """The smallest of 8, 9, ..., 15 x 2^k at least n: buffer sizes within 12.5 % of the need
+    (the nets' cost grows with the buffer), few distinct sizes (each one compiles once)."""
+    k = max(0, int(n).bit_length() - 4)
+    for m in range(8, 17):
         if m << k >= n:
             return m << k
     raise AssertionError

@@ -6,7 +6,7 @@ Order (kick-drift-kick, DESIGN §3 and §5):
   2. neighbour-list update (jax-md, ordered pairs i < j: each unordered pair once);
   3. contact geometry of candidates that pass the bounding-sphere test (backend per kind), then
      the contact law: normal F = kn V A n at the contact point; tangential spring with history
-     keyed by partner id (survives neighbour-list rebuilds), rotated into the current tangent
+     stored per neighbour slot and carried by pair over rebuilds, rotated into the current tangent
      plane, Coulomb cap; equal and opposite on the pair; local (Cundall) damping per particle;
   4. second half kick.
 """
@@ -40,23 +40,37 @@ def tangential(ft_old: Array, n: Array, v_t: Array, area: Array, fn: Array, mode
     return jnp.where(mag > cap, ft * cap / jnp.where(mag > 0, mag, 1.0), ft)
 
 
-def _lookup_history(state: State, i: Array, j: Array) -> Array:
-    match = state.hist_j[i] == j[:, None]  # (P, K)
-    return jnp.sum(jnp.where(match[..., None], state.hist_f[i], 0.0), axis=1)
+def _pair_key(ij: Array, n: int) -> Array:
+    """i n + j of neighbour slots (2, P); -1 for padding slots."""
+    dt = jnp.int32 if n * n < 2 ** 31 else jnp.int64
+    i, j = ij[0].astype(dt), ij[1].astype(dt)
+    return jnp.where((i < n) & (j < n), i * n + j, -1)
 
 
-def _store_history(n: int, slots: int, i: Array, j: Array, ft: Array, live: Array):
-    """Per-particle history of the live pairs' springs, slot = rank of the pair among i's."""
-    key = jnp.where(live, i, n)
-    order = jnp.argsort(key, stable=True)
-    ki, kj, kf = key[order], j[order], ft[order]
-    rank = (jnp.arange(ki.shape[0]) - jnp.searchsorted(ki, ki, side="left")).astype(jnp.int32)
-    keep = (ki < n) & (rank < slots)
-    row, col = jnp.where(keep, ki, n).astype(jnp.int32), jnp.where(keep, rank, 0)
-    hist_j = jnp.full((n + 1, slots), -1, jnp.int32).at[row, col].set(kj.astype(jnp.int32))
-    hist_f = jnp.zeros((n + 1, slots, 3), ft.dtype).at[row, col].set(kf)
-    dropped = jnp.sum((ki < n) & (rank >= slots))
-    return hist_j[:n], hist_f[:n], dropped
+def _carried(state: State, idx: Array, n: int) -> State:
+    """The springs of state.hist_ij moved to the slots of idx holding the same pair (zero where
+    the pair is new): one sort, only when the neighbour list was rebuilt or reallocated."""
+    if state.hist_ij.shape[1] == 0:
+        return state.replace(hist_ij=idx.astype(jnp.int32),
+                             hist_f=jnp.zeros((idx.shape[1], 3), state.hist_f.dtype))
+    old = _pair_key(state.hist_ij, n)
+    old = jnp.where((old >= 0) & jnp.any(state.hist_f != 0, -1), old, jnp.iinfo(old.dtype).max)
+    order = jnp.argsort(old)
+    keys, new = old[order], _pair_key(idx, n)
+    pos = jnp.clip(jnp.searchsorted(keys, new), 0, keys.shape[0] - 1)
+    hit = (keys[pos] == new) & (new >= 0)
+    f = jnp.where(hit[:, None], state.hist_f[order[pos]], 0.0)
+    return state.replace(hist_ij=idx.astype(jnp.int32), hist_f=f)
+
+
+def carry_history(state: State, idx: Array, n: int) -> State:
+    """Pair springs aligned with the neighbour slots idx (2, P). History is stored per slot, so
+    a step looks it up and stores it by gathers and scatters; it is carried over by pair only
+    when the slots change (a rebuild, a reallocation, a restart)."""
+    if state.hist_ij.shape != idx.shape:
+        return _carried(state, idx, n)
+    return jax.lax.cond(jnp.all(state.hist_ij == idx), lambda: state,
+                        lambda: _carried(state, idx, n))
 
 
 def _where(mask: Array, new: dict, old: dict) -> dict:
@@ -83,7 +97,7 @@ def _pair_rows(model: Model, state: State, i: Array, j: Array, cand: Array, caps
     round; swapped rows flip the normal."""
     if model.pp_backend == "sphere":
         g = sphere.sphere_pair(state.x[i], state.x[j], 0.5 * model.d_eq[i], 0.5 * model.d_eq[j])
-        g.update(flag=g["flag"] & cand, i=i, j=j)
+        g.update(flag=g["flag"] & cand, i=i, j=j, src=jnp.arange(cand.shape[0]))
         return g, {}
     kind = jnp.asarray(model.pp_static[0], jnp.int32)[model.species[i], model.species[j]]
     swap = model.species[i] > model.species[j]
@@ -116,7 +130,7 @@ def _pair_rows(model: Model, state: State, i: Array, j: Array, cand: Array, caps
     else:
         raise ValueError(f"unknown particle-particle backend {model.pp_backend!r}")
     g["normal"] = jnp.where(swap[src][:, None], -g["normal"], g["normal"])
-    g.update(i=i[src], j=j[src])
+    g.update(i=i[src], j=j[src], src=src)
     return g, need
 
 
@@ -129,24 +143,24 @@ def pair_forces(model: Model, state: State, idx: Array, omega: Array, caps):
     dist = jnp.linalg.norm(state.x[sj] - state.x[si], axis=-1)
     cand = valid & (dist < model.r_bound[si] + model.r_bound[sj])
     g, need = _pair_rows(model, state, si, sj, cand, caps)
-    i, j, live = g["i"], g["j"], g["flag"]
+    i, j, live, src = g["i"], g["j"], g["flag"], g["src"]
     g = _live(g, live)  # rows without a contact (padding, self slots) may hold NaN
     vol, area, nrm, c = g["volume"], g["area"], g["normal"], g["point"]
     fn = model.kn * vol * area
     ri, rj = c - state.x[i], c - state.x[j]
     v_rel = (state.v[j] + jnp.cross(omega[j], rj)) - (state.v[i] + jnp.cross(omega[i], ri))
     v_t = v_rel - jnp.sum(v_rel * nrm, -1, keepdims=True) * nrm
-    ft = tangential(_lookup_history(state, i, j), nrm, v_t, area, fn, model)
+    ft = tangential(state.hist_f[src], nrm, v_t, area, fn, model)
     ft = jnp.where(live[:, None], ft, 0.0)
     f = fn[:, None] * nrm + ft  # on j
     force = jnp.zeros((n, 3), f.dtype).at[j].add(f).at[i].add(-f)
     torque = jnp.zeros((n, 3), f.dtype).at[j].add(jnp.cross(rj, f)).at[i].add(jnp.cross(ri, -f))
-    hist_j, hist_f, dropped = _store_history(n, model.history_slots, i, j, ft, live)
-    diag = {"contacts_pp": jnp.sum(live), "history_dropped": dropped,
+    hist_f = jnp.zeros_like(state.hist_f).at[jnp.where(live, src, idx.shape[1])].set(ft, mode="drop")
+    diag = {"contacts_pp": jnp.sum(live),
             "elastic": 0.5 * model.kn * jnp.sum(vol ** 2),  # potential of the volume law
             "out_of_range": jnp.sum(cand & (dist < model.r_trained[si] + model.r_trained[sj])),
             **{f"need_{k}": v for k, v in need.items()}}
-    return force, torque, hist_j, hist_f, diag
+    return force, torque, hist_f, diag
 
 
 def _wall_rows(model: Model, state: State, caps):
@@ -227,9 +241,10 @@ def evaluate(model: Model, state: State, nbrs, caps) -> State:
             stats[k] = jnp.maximum(stats[k], v) if k.startswith("need_") else stats[k] + v
 
     if model.pp_backend is not None:
-        f, t, hj, hf, diag = pair_forces(model, state, nbrs.idx, omega, caps)
+        state = carry_history(state, nbrs.idx, model.n)
+        f, t, hf, diag = pair_forces(model, state, nbrs.idx, omega, caps)
         force, torque = force + f, torque + t
-        new.update(hist_j=hj, hist_f=hf)
+        new.update(hist_f=hf)
         add(diag)
     if model.pb_backend is not None and model.n_walls:
         f, t, wf, hw, diag = wall_forces(model, state, omega, caps)

@@ -85,11 +85,11 @@ class ContactNet(nnx.Module):
     def log_probs(self, feats: jax.Array) -> jax.Array:
         return jax.nn.log_softmax(self.classifier.raw(feats), axis=-1)
 
-    def predict(self, feats: jax.Array) -> dict[str, jax.Array]:
-        """Contact fields in the unit frame (same names as the exact geometry)."""
-        p = jnp.exp(self.log_probs(feats)[..., 1])
+    def regress(self, feats: jax.Array) -> dict[str, jax.Array]:
+        """Contact fields in the unit frame (same names as the exact geometry), without the
+        classifier: for rows already classified as contacts."""
         y = self.regressor(feats)
-        out = {"flag": p, "volume": jnp.square(jnp.maximum(y[..., 0], 0.0)),
+        out = {"volume": jnp.square(jnp.maximum(y[..., 0], 0.0)),
                "area": jnp.square(jnp.maximum(y[..., 1], 0.0)), "point": y[..., 2:5]}
         if self.kind == "pp":
             n = y[..., 5:8]
@@ -97,6 +97,10 @@ class ContactNet(nnx.Module):
         else:
             out["normal"] = feats[..., :3]  # a plane contact's normal is the plane's, exactly
         return out
+
+    def predict(self, feats: jax.Array) -> dict[str, jax.Array]:
+        """Contact probability ("flag") and fields in the unit frame."""
+        return {"flag": jnp.exp(self.log_probs(feats)[..., 1]), **self.regress(feats)}
 
 
 def default_configs(kind: str) -> tuple[NetConfig, NetConfig]:
