@@ -24,9 +24,9 @@ def limit_threads(threads: int | None) -> None:
 
 
 def packed_simulation(backend: str, n: int, vertices: int, threads: int, dt: float = 1e-5,
-                      nets: str | None = None):
-    """A Simulation of the cached packed state with `vertices`-vertex sand grains; `nets`: a
-    nets directory or shipped name (default: the shipped sand nets)."""
+                      nets: str | None = None, d_eq: float = 0.01, side: float = 0.1):
+    """A Simulation of the cached packed state of n `vertices`-vertex sand grains of d_eq in a
+    box of `side`; `nets`: a nets directory or shipped name (default: the shipped sand nets)."""
     import jax
 
     from .engine.scene import Scene, Simulation
@@ -34,13 +34,13 @@ def packed_simulation(backend: str, n: int, vertices: int, threads: int, dt: flo
     from .scenes.packed import packed_grains
     from .shapes import sand
 
-    packed = packed_grains(n=n)
+    packed = packed_grains(n=n, d_eq=d_eq, side=side)
     side = packed["side"]
     shape = sand(vertices)
     with jax.enable_x64(True):
         sc = Scene(gravity=(0.0, 0.0, -9.81))
         sc.add_box((0.0, 0.0, 0.0), (side, side, 10 * side))
-        sc.add_particles(shape, 0.01, packed["x"], packed["q"])
+        sc.add_particles(shape, d_eq, packed["x"], packed["q"])
         bundle = None
         if backend == "neural":
             bundle = load_nets(nets or "sand")
@@ -62,13 +62,15 @@ def retabled(nets, shape):
 
 
 def cundall(backend: str, n: int = 2400, vertices: int = 400, steps: int = 100,
-            threads: int | None = None, nets: str | None = None) -> dict:
+            threads: int | None = None, nets: str | None = None, d_eq: float = 0.01,
+            side: float = 0.1, dt: float = 1e-5) -> dict:
     """Build, compile, then time `steps` steps in one chunk; returns the figures."""
     import jax
     import numpy as np
 
     t0 = time.perf_counter()
-    sim = packed_simulation(backend, n, vertices, threads or len(os.sched_getaffinity(0)), nets=nets)
+    sim = packed_simulation(backend, n, vertices, threads or len(os.sched_getaffinity(0)), dt=dt,
+                            nets=nets, d_eq=d_eq, side=side)
     build = time.perf_counter() - t0
     compile_s = sim.compile(steps)
     t0 = time.perf_counter()
@@ -78,7 +80,7 @@ def cundall(backend: str, n: int = 2400, vertices: int = 400, steps: int = 100,
     return {"backend": backend, "nets": (nets or "sand") if backend == "neural" else None, "n": n, "vertices": vertices, "steps": steps,
             "threads": threads or len(os.sched_getaffinity(0)), "seconds": seconds,
             "cundall": steps * n / seconds, "compile_seconds": compile_s,
-            "build_seconds": build, "dt": float(sim.model.dt),
+            "build_seconds": build, "dt": float(sim.model.dt), "d_eq": d_eq, "side": side,
             "contacts_per_particle": float(np.mean(out["contacts_pp"])) * 2 / n,
             "wall_contacts": float(np.mean(out["contacts_pb"])),
             "capacity": sim.capacity, "neighbour_slots": int(sim.nbrs.idx.shape[1])}

@@ -108,14 +108,24 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--data", required=True, nargs="+", help="dataset directories (pp and/or pb)")
     e.add_argument("--plots", default=None, help="directory for predicted-vs-exact PNGs")
     e.add_argument("--json", action="store_true")
-    r = sub.add_parser("run", help="run a ready-made scene")
-    r.add_argument("scene", choices=["drop"], help="drop: a few sand grains dropped on a plane")
-    r.add_argument("--backend", choices=["neural", "exact"], default="neural")
-    r.add_argument("--out", required=True, help="directory for metrics.json")
-    r.add_argument("--n", type=_positive("--n"), default=4)
-    r.add_argument("--steps", type=_positive("--steps"), default=20_000)
-    r.add_argument("--dt", type=float, default=1e-5)
+    r = sub.add_parser("run", help="run a scene or one of the paper's experiments")
+    r.add_argument("scene", choices=["drop", "packing", "column_collapse", "triaxial", "vertex_sweep"],
+                   help="drop: a few sand grains on a plane; the others: scenarios/ (paper Sec. 4, 5.2)")
+    r.add_argument("--backend", choices=["neural", "exact", "both"], default="neural",
+                   help="both: vertex_sweep only (measures the two side by side)")
+    r.add_argument("--preset", choices=["quick", "paper"], default="quick",
+                   help="paper: the paper's sizes; quick: scaled down, minutes on 2 cores")
+    r.add_argument("--density", choices=["dense", "loose"], default="dense", help="triaxial")
+    r.add_argument("--nets", default=None, help="neural: a nets directory or shipped name")
+    r.add_argument("--out", required=True, help="output directory (resumed if it holds a run)")
+    r.add_argument("--n", type=_positive("--n"), default=None, help="number of grains")
+    r.add_argument("--steps", type=_positive("--steps"), default=20_000, help="drop")
+    r.add_argument("--dt", type=float, default=None)
     r.add_argument("--seed", type=int, default=0)
+    c = sub.add_parser("compare", help="side-by-side plots and a table of two runs' differences")
+    c.add_argument("a", help="run directory (metrics.json, series.npz)")
+    c.add_argument("b", help="run directory to compare with")
+    c.add_argument("--out", required=True, help="directory for compare.md and the PNGs")
     b = sub.add_parser("bench", help="measure speed")
     b.add_argument("what", choices=["cundall"],
                    help="cundall: steps x particles / second on a cached dense packing of sand grains")
@@ -126,6 +136,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--threads", type=_positive("--threads"), default=None,
                    help="cores to use (default: all); the exact backend's worker processes too")
     b.add_argument("--nets", default=None, help="neural: a nets directory or shipped name (default sand)")
+    b.add_argument("--d-eq", type=float, default=0.01, help="grain size (m)")
+    b.add_argument("--side", type=float, default=0.1, help="box side of the packing (m)")
+    b.add_argument("--dt", type=float, default=1e-5)
     b.add_argument("--json", action="store_true")
     return parser
 
@@ -135,7 +148,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     limit_threads(args.threads)
     m = cundall(args.backend, n=args.n, vertices=args.vertices, steps=args.steps,
-                threads=args.threads, nets=args.nets)
+                threads=args.threads, nets=args.nets, d_eq=args.d_eq, side=args.side, dt=args.dt)
     if args.json:
         print(json.dumps(m))
     else:
@@ -252,17 +265,48 @@ def cmd_dataset(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from .scenes.drop import drop
+    if args.scene == "drop":
+        from .scenes.drop import drop
 
-    m = drop(args.backend, args.out, n=args.n, steps=args.steps, dt=args.dt, seed=args.seed)
-    print(f"drop ({m['backend']}, {m['n']} grains, {m['steps']} steps): {m['seconds']:.1f} s, "
-          f"Cundall number {m['cundall']:.3g}; at the end wall force / weight "
-          f"{m['wall_force_over_weight']:.3f}, max speed {m['max_speed']:.2e} m/s -> {args.out}/metrics.json")
+        if args.backend == "both":
+            raise ValueError("--backend both is for vertex_sweep; drop takes neural or exact")
+        m = drop(args.backend, args.out, n=args.n or 4, steps=args.steps, dt=args.dt or 1e-5,
+                 seed=args.seed)
+        print(f"drop ({m['backend']}, {m['n']} grains, {m['steps']} steps): {m['seconds']:.1f} s, "
+              f"Cundall number {m['cundall']:.3g}; at the end wall force / weight "
+              f"{m['wall_force_over_weight']:.3f}, max speed {m['max_speed']:.2e} m/s -> {args.out}/metrics.json")
+        return 0
+    import importlib
+
+    mod = importlib.import_module(f"scenarios.{args.scene}")
+    if args.backend == "both" and args.scene != "vertex_sweep":
+        raise ValueError(f"--backend both is for vertex_sweep; {args.scene} takes neural or exact")
+    kw = {"n": args.n, "dt": args.dt}
+    if args.scene == "vertex_sweep":
+        m = mod.run(args.backend, args.preset, args.out, **kw)
+    else:
+        from .nets import load_nets
+
+        nets = load_nets(args.nets) if args.nets else None
+        extra = {"density": args.density} if args.scene == "triaxial" else {}
+        m = mod.run(args.backend, args.preset, args.out, nets=nets, seed=args.seed, **extra, **kw)
+    keys = ("porosity", "height", "repose_angle_deg", "run_out", "q_over_p_peak", "q_over_p_final",
+            "volumetric_strain_final", "cundall")
+    print(f"{args.scene} ({args.backend}, {args.preset}) -> {args.out}: " + ", ".join(
+        f"{k} {m[k]:.4g}" if isinstance(m[k], float) else f"{k} {m[k]}" for k in keys if k in m))
+    return 0
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from .compare import compare
+
+    path = compare(args.a, args.b, args.out)
+    print(path.read_text())
     return 0
 
 
 COMMANDS = {"dataset": cmd_dataset, "train": cmd_train, "evaluate": cmd_evaluate, "run": cmd_run,
-            "bench": cmd_bench}
+            "bench": cmd_bench, "compare": cmd_compare}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

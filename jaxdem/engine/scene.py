@@ -425,6 +425,28 @@ class Simulation:
                 self.model = replace(m, servo_stress=m.servo_stress.at[k].set(servo_stress),
                                      servo_gain=m.servo_gain.at[k].set(gain))
 
+    def set_material(self, mu: float | None = None, damping: float | None = None) -> None:
+        """Change friction or local damping between stages (no recompile), e.g. a dense triaxial
+        specimen packed frictionless and sheared at mu = 0.3; springs above the new cap are
+        clipped at the next step."""
+        with jax.enable_x64(self.dtype == jnp.float64):
+            kw = {k: jnp.asarray(v, self.dtype) for k, v in (("mu", mu), ("damping", damping))
+                  if v is not None}
+            self.model = replace(self.model, **kw)
+
+    def contacts(self) -> dict[str, dict[str, np.ndarray]]:
+        """The live contacts of the current state as NumPy rows (`step.contact_rows`)."""
+        from .step import contact_rows
+
+        with jax.enable_x64(self.dtype == jnp.float64):
+            rows = jax.jit(contact_rows, static_argnums=3)(self.model, self.state, self.nbrs,
+                                                           self.caps)
+            out = {}
+            for kind, r in rows.items():
+                live = np.asarray(r["live"])
+                out[kind] = {k: np.asarray(v)[live] for k, v in r.items() if k != "live"}
+            return out
+
     def wall_stress(self) -> np.ndarray:
         """(W,) compressive stress on each wall at the last evaluation (Pa)."""
         from .step import wall_stress

@@ -256,6 +256,35 @@ def evaluate(model: Model, state: State, nbrs, caps) -> State:
     return state.replace(force=force, torque=torque, stats=stats, **new)
 
 
+def contact_rows(model: Model, state: State, nbrs, caps) -> dict[str, dict[str, Array]]:
+    """The contacts of an evaluated state, for analysis: {"pp": i, j, point, normal (i -> j),
+    fn, ft (tangential force on j), live; "pb": p, w, point, normal (particle -> wall), fn, ft
+    (on the particle), live}. Geometry is recomputed at the state (what its last evaluation
+    saw); tangential forces are the stored springs."""
+    out = {}
+    if model.pp_backend is not None:
+        idx = nbrs.idx
+        state = carry_history(state, idx, model.n)
+        valid = (idx[0] < model.n) & (idx[1] < model.n)
+        si, sj = jnp.where(valid, idx[0], 0), jnp.where(valid, idx[1], 0)
+        cand = valid & (jnp.linalg.norm(state.x[sj] - state.x[si], axis=-1)
+                        < model.r_bound[si] + model.r_bound[sj])
+        g, _ = _pair_rows(model, state, si, sj, cand, caps)
+        live = g["flag"]
+        geo = _live(g, live)
+        out["pp"] = {"i": g["i"], "j": g["j"], "live": live, "point": geo["point"],
+                     "normal": geo["normal"], "fn": model.kn * geo["volume"] * geo["area"],
+                     "ft": jnp.where(live[:, None], state.hist_f[g["src"]], 0.0)}
+    if model.pb_backend is not None and model.n_walls:
+        g, _ = _wall_rows(model, state, caps)
+        live = g["flag"]
+        geo = _live(g, live)
+        out["pb"] = {"p": g["p"], "w": g["w"], "live": live, "point": geo["point"],
+                     "normal": geo["normal"], "fn": model.kn * geo["volume"] * geo["area"],
+                     "ft": jnp.where(live[:, None], state.hist_w[g["p"], g["w"]], 0.0)}
+    return out
+
+
 def servo_area(model: Model, state: State) -> Array:
     """(W,) areas the servo stresses act on: fixed, or a box face's current side lengths (the
     separations of the wall pairs in servo_span), so the stress stays right as the box deforms."""

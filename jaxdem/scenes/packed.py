@@ -45,10 +45,11 @@ def _rain_spheres(n: int, d: float, side: float, rng: np.random.Generator, log) 
     lattice[:, :2] += rng.uniform(-0.02, 0.02, (n, 2)) * d
     sc = _box_scene(side, 10 * side, damping=0.2)  # c = 0.7 would slow the free fall to 0.3 g
     sc.add_spheres(d, lattice)
-    sim = Simulation(sc, dt=2e-5)
+    scale = d / 0.01  # steps and speeds of the 1 cm case, scaled to this size
+    sim = Simulation(sc, dt=2e-5 * scale)
     for _ in range(50):
         out = sim.run(1000, chunk=1000, log=log)
-        if out["max_speed"][-1] < 0.05:
+        if out["max_speed"][-1] < 0.05 * np.sqrt(scale):
             break
     log(f"spheres settled: max speed {out['max_speed'][-1]:.2e} m/s at t = {float(sim.state.t):.3f} s")
     return np.asarray(sim.state.x)
@@ -61,12 +62,13 @@ def _settle_grains(x: np.ndarray, q: np.ndarray, d_eq: float, side: float, log) 
 
     sc = _box_scene(side, 10 * side)
     sc.add_particles(sand(400), d_eq, x, q)
-    sim = Simulation(sc, dt=1e-5)
+    scale = d_eq / 0.01  # the paper's dt 1e-5 s at 1 cm, 1e-4 s at 10 cm
+    sim = Simulation(sc, dt=1e-5 * scale)
     for _ in range(10):
         out = sim.run(1000, chunk=1000, log=log)
         log(f"grains: t = {float(sim.state.t):.3f} s, max speed {out['max_speed'][-1]:.2e} m/s, "
             f"{out['contacts_pp'][-1] / len(x):.2f} contacts per grain")
-        if out["max_speed"][-1] < 0.02:
+        if out["max_speed"][-1] < 0.02 * np.sqrt(scale):
             break
     return np.asarray(sim.state.x), np.asarray(sim.state.q)
 
