@@ -19,7 +19,7 @@ demo: $(STAMP)
 	    --samples 10000 --seed 0 --out out/demo/sand_pb --plot out/demo/sand_pb.png
 	$(VENV)/bin/jaxdem evaluate --nets sand --data out/demo/sand_pp out/demo/sand_pb \
 	    --plots out/demo/nets_sand
-	$(VENV)/bin/jaxdem run drop --backend neural --n 4 --steps 10000 --out out/demo/drop
+	$(VENV)/bin/jaxdem run packing --backend neural --preset quick --out out/demo/packing
 
 test: $(STAMP)
 	$(PY) -m pytest -q tests

@@ -122,6 +122,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--steps", type=_positive("--steps"), default=20_000, help="drop")
     r.add_argument("--dt", type=float, default=None)
     r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a preset field, e.g. --set duration=0.3 --set side=0.03 (JSON values)")
     c = sub.add_parser("compare", help="side-by-side plots and a table of two runs' differences")
     c.add_argument("a", help="run directory (metrics.json, series.npz)")
     c.add_argument("b", help="run directory to compare with")
@@ -281,20 +283,30 @@ def cmd_run(args: argparse.Namespace) -> int:
     mod = importlib.import_module(f"scenarios.{args.scene}")
     if args.backend == "both" and args.scene != "vertex_sweep":
         raise ValueError(f"--backend both is for vertex_sweep; {args.scene} takes neural or exact")
-    kw = {"n": args.n, "dt": args.dt}
+    kw = {"n": args.n, "dt": args.dt, **_overrides(args.set)}
     if args.scene == "vertex_sweep":
         m = mod.run(args.backend, args.preset, args.out, **kw)
     else:
-        from .nets import load_nets
-
-        nets = load_nets(args.nets) if args.nets else None
         extra = {"density": args.density} if args.scene == "triaxial" else {}
-        m = mod.run(args.backend, args.preset, args.out, nets=nets, seed=args.seed, **extra, **kw)
+        m = mod.run(args.backend, args.preset, args.out, nets=args.nets, seed=args.seed, **extra, **kw)
     keys = ("porosity", "height", "repose_angle_deg", "run_out", "q_over_p_peak", "q_over_p_final",
             "volumetric_strain_final", "cundall")
     print(f"{args.scene} ({args.backend}, {args.preset}) -> {args.out}: " + ", ".join(
         f"{k} {m[k]:.4g}" if isinstance(m[k], float) else f"{k} {m[k]}" for k in keys if k in m))
     return 0
+
+
+def _overrides(items: list[str]) -> dict:
+    out = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--set {item!r}: write KEY=VALUE, e.g. --set duration=0.3")
+        try:
+            out[key] = json.loads(text)
+        except json.JSONDecodeError:
+            out[key] = text
+    return out
 
 
 def cmd_compare(args: argparse.Namespace) -> int:

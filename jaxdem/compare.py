@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-SKIP = {"plots", "rows", "porosity_box", "command"}
+SKIP = {"plots", "rows", "interior_box", "command"}
 
 
 def _load(d: Path) -> tuple[dict, dict]:

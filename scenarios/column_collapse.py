@@ -1,0 +1,95 @@
+"""Granular column collapse (paper Sec. 4.2, Figs. 22-24): a column packed in a box, then one
+lateral wall (x+) is removed and the grains run out along x between the remaining walls.
+Paper: a 0.1 x 0.1 x 0.2 m column of sand grains (about 2400 of d_eq 0.01 m), 5 s. Measured:
+angle of repose from a line fitted to the free surface, run-out and final height."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from jaxdem import analysis
+
+from . import packing
+from .common import Recorder, config, contact_summary, plot_series, write_metrics
+
+PRESETS = {
+    "paper": {"n": 2400, "side": 0.1, "duration": 1.0, "collapse": 5.0, "dt": 1e-5, "every": 1000,
+              "vtk_every": 25, "nets": "sand"},
+    "quick": {"n": 250, "side": 0.04, "width": 0.1, "duration": 0.6, "collapse": 0.8, "dt": 2e-5,
+              "every": 500, "vtk_every": 10, "nets": "sand-fast"},
+}
+GATE = 1  # the box's wall order is x-, x+, y-, y+, floor
+
+
+class _Collapse(Recorder):
+    def extra(self, contacts: dict) -> dict:
+        return {"front": float(np.asarray(self.sim.state.x)[:, 0].max())}
+
+
+def surface(rec: Recorder) -> tuple[np.ndarray, np.ndarray]:
+    s, m = rec.sim.state, rec.sim.model
+    x, q = np.asarray(s.x), np.asarray(s.q)
+    return x[:, 0], analysis.tops(rec.shapes, np.asarray(m.species), np.asarray(m.d_eq), x, q)
+
+
+def plot_profile(rec: Recorder, fit: dict, out: Path, title: str) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    x, top = surface(rec)
+    c, h = fit["profile"]
+    fig, ax = plt.subplots(figsize=(6, 3.2))
+    ax.scatter(x, top, s=4, alpha=0.4, label="grain tops")
+    ax.plot(c, h, "k-", lw=1, label="free surface")
+    if np.isfinite(fit["angle_deg"]):
+        xs = c[fit["fit"]]
+        ax.plot(xs, fit["slope"] * xs + fit["intercept"], "r--", lw=2,
+                label=f"fit: {fit['angle_deg']:.1f} deg")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("z (m)")
+    ax.set_aspect("equal")
+    ax.legend(fontsize=8)
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
+def run(backend: str = "neural", preset: str = "quick", out: str | Path = "out/column_collapse",
+        nets=None, seed: int = 0, log=print, **overrides) -> dict:
+    """Pack, remove the x+ wall, let the column collapse; writes the outputs, returns metrics."""
+    cfg = config(PRESETS, preset, backend, nets, seed=seed, overrides=overrides)
+    out = Path(out)
+    with jax.enable_x64(True):
+        sim, shapes = packing.build(cfg, backend, nets)
+        rec = _Collapse(sim, shapes, out, cfg, cfg["every"], cfg["vtk_every"], log=log)
+        rec.stage("pack", int(round(cfg["duration"] / cfg["dt"])))
+        x0, top0 = surface(rec)
+        h0 = rec.value("height_initial", lambda: float(top0.max()))
+        rec.stage("collapse", int(round(cfg["collapse"] / cfg["dt"])),
+                  setup=lambda: sim.remove_wall(GATE))
+        rec.frame()
+        rec.checkpoint()
+        x, top = surface(rec)
+        fit = analysis.repose_angle(x, top, bin_width=packing.D_EQ)
+        ser = rec.arrays()
+        metrics = {"scenario": "column_collapse", **cfg,
+                   "repose_angle_deg": fit["angle_deg"], "height_initial": h0,
+                   "height": float(top.max()), "run_out": float(x.max() - cfg["side"]),
+                   "aspect_ratio_initial": h0 / cfg["side"],
+                   "speed_max_final": float(ser["speed_max"][-1]),
+                   **contact_summary(sim.contacts()), **rec.timing()}
+        title = f"column collapse, {backend}, {cfg['n']} grains"
+        metrics["plots"] = [str(plot_profile(rec, fit, out / "profile.png", title)),
+                            str(plot_series(ser, [("height_max", "max height (m)"),
+                                                  ("front", "front x (m)"),
+                                                  ("speed_mean", "mean speed (m/s)")],
+                                            out / "collapse.png", title, logy=("speed_mean",)))]
+    write_metrics(out, metrics)
+    return metrics

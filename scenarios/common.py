@@ -1,0 +1,305 @@
+"""What every scenario shares: grain insertion, a staged, resumable recorder of time series,
+VTK frames and checkpoints, and the output files (metrics.json, series.npz, series.pvd, PNGs).
+
+A scenario is a sequence of named stages (`Recorder.stage`). After every sample the recorder
+appends the diagnostics to its series; every `checkpoint_every` samples it saves the State
+(orbax) and `progress.json` atomically. Rerunning the same command resumes after the last
+checkpoint: finished stages are skipped (their setup, which only changes walls and materials,
+is applied again) and the current one continues.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+from typing import Callable
+
+import jax
+import numpy as np
+
+from jaxdem import analysis
+from jaxdem.rotations import random_quaternions
+
+G = 9.81
+RHO = 2650.0
+# The paper's k_t = 1e5, read as N/m over a typical 1 cm grain contact area of 3e-5 m^2: in this
+# code's law (dF_t = -k_t A v_t dt, k_t in N/m^3) the paper's number itself gives springs of
+# 3 N/m, so soft that friction never mobilises (README, "Note on the paper's k_t").
+KT = 3e9
+
+
+def lattice(n: int, lo, hi, spacing: float, rng: np.random.Generator, jitter: float = 0.05) -> np.ndarray:
+    """n centres on a cubic lattice filling [lo, hi] in x and y, layer after layer upwards from
+    lo[2], with a small random offset: grains inserted at once, without overlap."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    nx, ny = (int((hi[k] - lo[k]) // spacing) for k in (0, 1))
+    if nx < 1 or ny < 1:
+        raise ValueError(f"a box of {hi - lo} m holds no lattice site of spacing {spacing} m")
+    k = np.arange(n)
+    ix, iy, iz = k % nx, (k // nx) % ny, k // (nx * ny)
+    pos = lo + spacing * (np.c_[ix, iy, iz] + 0.5)
+    pos[:, :2] += 0.5 * ((hi[:2] - lo[:2]) - spacing * np.array([nx, ny]))  # centre in x, y
+    return pos + rng.uniform(-jitter, jitter, pos.shape) * spacing
+
+
+def scenario_nets(cfg: dict, backend: str, nets):
+    """The nets of a neural run: given ones (a ContactNets or list), else cfg["nets"] (a
+    directory or shipped name; quick presets use the fast tier 'sand-fast')."""
+    from jaxdem.nets import load_nets
+
+    if backend != "neural":
+        return None
+    return nets if nets is not None and not isinstance(nets, str) else load_nets(cfg["nets"])
+
+
+def config(presets: dict, preset: str, backend: str, nets, **fields) -> dict:
+    """A run's configuration: the preset, overrides that are not None, and the run's fields."""
+    if preset not in presets:
+        raise ValueError(f"unknown preset {preset!r}: use {sorted(presets)}")
+    over = {k: v for k, v in fields.pop("overrides", {}).items() if v is not None}
+    unknown = sorted(set(over) - set(presets[preset]) - {"width"})
+    if unknown:
+        raise ValueError(f"unknown setting(s) {unknown}: this scenario has {sorted(presets[preset])}")
+    cfg = {**presets[preset], **over, "preset": preset, "backend": backend, **fields}
+    if isinstance(nets, str):
+        cfg["nets"] = nets
+    elif nets is not None:
+        cfg["nets"] = "given"
+    return cfg
+
+
+def presize(sim, per_particle: float = 1.0) -> None:
+    """Buffers and neighbour slots sized for a dense packing of sand grains (about 5 candidate
+    pairs, 3.3 contacts and 0.5 wall contacts per grain, times per_particle) before the grains
+    pack: each growth on the way would cost a recompile."""
+    from jaxdem.engine.scene import _bucket
+
+    n = sim.model.n
+    sim.capacity = {"candidates": _bucket(int(6 * per_particle * n)),
+                    "contacts": _bucket(int(4 * per_particle * n)),
+                    "walls": _bucket(int(max(1.0, per_particle) * n))}
+    if sim.nbrs is not None:
+        sim.nbrs = sim.allocate_neighbours(sim.state.x, int(8 * per_particle * n))
+
+
+def random_orientations(n: int, rng: np.random.Generator) -> np.ndarray:
+    return random_quaternions(rng, n)
+
+
+def _atomic_json(path: Path, obj) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(obj, indent=1, default=float))
+    os.replace(tmp, path)
+
+
+def write_metrics(out: Path, metrics: dict) -> None:
+    _atomic_json(Path(out) / "metrics.json", metrics)
+
+
+class Recorder:
+    """Runs a Simulation in stages, sampling diagnostics every `every` steps."""
+
+    def __init__(self, sim, shapes, out, config: dict, every: int, vtk_every: int = 0,
+                 checkpoint_every: int = 20, log: Callable[[str], None] = print):
+        self.sim, self.shapes, self.out = sim, list(shapes), Path(out)
+        self.every, self.vtk_every, self.ckpt_every, self.log = every, vtk_every, checkpoint_every, log
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.series: dict[str, list] = {}
+        self.frames: list = []
+        self.progress = {"config": config, "stages": {}, "values": {}, "samples": 0,
+                         "seconds": 0.0, "steps": 0}
+        self.resumed = False
+        prog = self.out / "progress.json"
+        if prog.exists():
+            old = json.loads(prog.read_text())
+            if old["config"] != json.loads(json.dumps(config, default=float)):
+                raise ValueError(f"{self.out} holds a run with another configuration: choose "
+                                 "another --out or delete the directory")
+            self.progress = old
+            self.sim.restore(self.out / "checkpoint")
+            with np.load(self.out / "series.npz") as z:
+                self.series = {k: list(z[k]) for k in z.files}
+            self.frames = [tuple(f) for f in old.get("frames", [])]
+            self.resumed = True
+            log(f"resumed {self.out} at step {int(self.sim.state.step)}")
+
+    # ---- stages --------------------------------------------------------------------------
+    def value(self, name: str, compute: Callable[[], float]) -> float:
+        """A number fixed once per run (e.g. a stage's step count from the specimen's height),
+        stored so that a resumed run uses the same."""
+        if name not in self.progress["values"]:
+            self.progress["values"][name] = float(compute())
+        return self.progress["values"][name]
+
+    def stage(self, name: str, steps: int, setup: Callable[[], None] | None = None) -> None:
+        """Run `steps` steps (rounded up to whole samples) after `setup()`."""
+        if setup is not None:
+            setup()
+        total = -(-int(steps) // self.every)
+        done = self.progress["stages"].get(name, 0)
+        if done == 0 and not self.series:
+            self.sample(name)  # the initial state
+        for k in range(done, total):
+            t0 = time.perf_counter()
+            self.sim.run(self.every, chunk=self.every, log=self.log)
+            jax.block_until_ready(self.sim.state.x)
+            self.progress["seconds"] += time.perf_counter() - t0
+            self.progress["steps"] += self.every
+            self.progress["stages"][name] = k + 1
+            self.sample(name)
+            if self.ckpt_every and (k + 1) % self.ckpt_every == 0 and k + 1 < total:
+                self.checkpoint()
+        self.progress["stages"][name] = total
+        self.checkpoint()
+
+    # ---- diagnostics ----------------------------------------------------------------------
+    def contacts(self) -> dict:
+        return self.sim.contacts()
+
+    def sample(self, stage: str) -> None:
+        s, m = self.sim.state, self.sim.model
+        x, q, v = np.asarray(s.x), np.asarray(s.q), np.asarray(s.v)
+        species, d = np.asarray(m.species), np.asarray(m.d_eq)
+        top = analysis.tops(self.shapes, species, d, x, q)
+        c = self.contacts()
+        pp = c.get("pp", {"fn": np.zeros(0), "ft": np.zeros((0, 3)), "normal": np.zeros((0, 3))})
+        pb = c.get("pb", {"fn": np.zeros(0), "ft": np.zeros((0, 3)), "normal": np.zeros((0, 3))})
+        fc = np.concatenate([pp["fn"][:, None] * pp["normal"] + pp["ft"],
+                             -pb["fn"][:, None] * pb["normal"] + pb["ft"]])
+        speed = np.linalg.norm(v, axis=1)
+        row = {"t": float(s.t), "step": int(s.step), "stage": stage,
+               "speed_mean": speed.mean(), "speed_min": speed.min(), "speed_max": speed.max(),
+               "height_max": top.max(), "height_mean": top.mean(),
+               "unbalanced": analysis.unbalanced_force_ratio(np.asarray(s.force), fc),
+               "fn_mean_pp": float(pp["fn"].mean()) if len(pp["fn"]) else 0.0,
+               "contacts_pp": len(pp["fn"]), "contacts_pb": len(pb["fn"]),
+               "wall_x": np.asarray(s.wall_x), "wall_stress": self.sim.wall_stress()
+               if m.n_walls else np.zeros(0)}
+        row.update(self.extra(c))
+        for k, val in row.items():
+            self.series.setdefault(k, []).append(val)
+        self.progress["samples"] += 1
+        if self.vtk_every and (self.progress["samples"] - 1) % self.vtk_every == 0:
+            self.frame()
+
+    def extra(self, contacts: dict) -> dict:
+        """Scenario-specific diagnostics of a sample (override)."""
+        return {}
+
+    def frame(self) -> None:
+        from jaxdem.io.vtk import write_frame
+
+        s, m = self.sim.state, self.sim.model
+        x = np.asarray(s.x)
+        half = 0.75 * float(np.max(x.max(0) - x.min(0))) + 2 * float(np.max(np.asarray(m.d_eq)))
+        names = write_frame(self.out / "vtk", len(self.frames), self.shapes, np.asarray(m.species),
+                            np.asarray(m.d_eq), np.asarray(s.x), np.asarray(s.q), np.asarray(s.v),
+                            np.asarray(s.wall_x), np.asarray(m.wall_normal), np.asarray(s.wall_on),
+                            self.sim.wall_stress() if m.n_walls else np.zeros(0), half)
+        self.frames.append((float(s.t), names))
+
+    # ---- files ------------------------------------------------------------------------------
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {k: np.asarray(v) for k, v in self.series.items()}
+
+    def checkpoint(self) -> None:
+        from jaxdem.io.vtk import write_pvd
+
+        self.sim.save(self.out / "checkpoint")
+        tmp = self.out / ".series.tmp.npz"
+        np.savez(tmp, **self.arrays())
+        os.replace(tmp, self.out / "series.npz")
+        if self.frames:
+            write_pvd(self.out / "vtk", self.frames)
+        self.progress["frames"] = self.frames
+        _atomic_json(self.out / "progress.json", self.progress)
+
+    def timing(self) -> dict:
+        n = self.sim.model.n
+        sec, steps = self.progress["seconds"], self.progress["steps"]
+        return {"seconds": sec, "steps": steps,
+                "cundall": analysis.cundall_number(steps, n, sec) if sec else float("nan")}
+
+
+def plot_series(series: dict, keys: list[tuple[str, str]], path: Path, title: str,
+                x: str = "t", xlabel: str = "time (s)", logy: tuple[str, ...] = ()) -> Path:
+    """One panel per (key, label) against time, in the style of the paper's Figs. 15-18."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(keys), figsize=(4 * len(keys), 3.2), squeeze=False)
+    for ax, (k, label) in zip(axes[0], keys):
+        ax.plot(np.asarray(series[x]), np.asarray(series[k]), lw=1.2)
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(label)
+        if k in logy:
+            ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_force_distribution(fn: np.ndarray, path: Path, title: str) -> Path:
+    """Histogram of normal contact forces over their mean (paper Fig. 20 style)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    d = analysis.force_distribution(fn)
+    fig, ax = plt.subplots(figsize=(4.5, 3.2))
+    e = np.asarray(d["edges"])
+    ax.bar(0.5 * (e[1:] + e[:-1]), d["density"], width=np.diff(e), alpha=0.7)
+    ax.set_yscale("log")
+    ax.set_xlabel("f / <f>")
+    ax.set_ylabel("probability density")
+    ax.set_title(f"{title}: weak {d['weak_fraction']:.2f}, strong {d['strong_fraction']:.2f}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_rose(normals: np.ndarray, fn: np.ndarray, path: Path, title: str, bins: int = 24) -> Path:
+    """Spherical histograms (rose diagrams) in the x-z plane of contact normals and of the mean
+    normal force per direction (paper Fig. 21 style)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ang = np.arctan2(normals[:, 2], normals[:, 0]) % np.pi  # a normal and its opposite: one axis
+    ang = np.concatenate([ang, ang + np.pi])
+    f2 = np.concatenate([fn, fn])
+    edges = np.linspace(0, 2 * np.pi, bins + 1)
+    k = np.clip(np.digitize(ang, edges) - 1, 0, bins - 1)
+    count = np.bincount(k, minlength=bins) / max(len(ang), 1)
+    force = np.array([f2[k == b].mean() if np.any(k == b) else 0.0 for b in range(bins)])
+    fig, axes = plt.subplots(1, 2, subplot_kw={"projection": "polar"}, figsize=(7, 3.5))
+    for ax, val, lab in zip(axes, (count, force), ("contact normals", "mean normal force (N)")):
+        ax.bar(0.5 * (edges[1:] + edges[:-1]), val, width=2 * np.pi / bins, alpha=0.7)
+        ax.set_title(lab, fontsize=9)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def contact_summary(c: dict) -> dict:
+    """Force distribution and fabric anisotropies of the pp contacts."""
+    pp = c.get("pp")
+    if pp is None or not len(pp["fn"]):
+        return {}
+    dist = analysis.force_distribution(pp["fn"])
+    fab = analysis.fabric(pp["normal"], pp["fn"], pp["ft"])
+    return {"fn_mean": dist["mean"],
+            "weak_fraction": dist["weak_fraction"], "strong_fraction": dist["strong_fraction"],
+            "fabric_ac": fab["ac"], "fabric_an": fab["an"], "fabric_at": fab["at"]}

@@ -1,0 +1,97 @@
+"""Random packing (paper Sec. 4.1, Figs. 15-21): sand grains inserted at once on a lattice
+without overlap in a box open at the top, settling under gravity. Paper: 2400 grains of d_eq
+0.01 m (400 vertices) in a 0.1 x 0.1 m box, about 1 s."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from jaxdem import analysis
+from jaxdem.shapes import sand
+
+from .common import KT, Recorder, config, contact_summary, lattice, plot_force_distribution, plot_rose, \
+    plot_series, presize, random_orientations, scenario_nets, write_metrics
+
+PRESETS = {
+    "paper": {"n": 2400, "side": 0.1, "duration": 1.0, "dt": 1e-5, "every": 1000, "vtk_every": 10,
+              "nets": "sand"},
+    "quick": {"n": 200, "side": 0.06, "duration": 0.7, "dt": 2e-5, "every": 500, "vtk_every": 10,
+              "nets": "sand-fast"},
+}
+D_EQ = 0.01
+
+
+def build(cfg: dict, backend: str, nets=None):
+    """The Simulation of a packing: grains on a lattice above the floor of an open box of
+    cfg["side"] (x) by cfg.get("width", side) (y)."""
+    from jaxdem.engine.scene import Scene, Simulation
+
+    shape = sand(400)
+    rng = np.random.default_rng(cfg["seed"])
+    spacing = 2.05 * shape.r_bound * D_EQ
+    side, width = cfg["side"], cfg.get("width", cfg["side"])  # x and y extents of the box
+    x = lattice(cfg["n"], (0, 0, 0), (side, width, 0), spacing, rng)
+    scene = Scene(gravity=(0, 0, -9.81), kt=KT)
+    scene.add_box((0, 0, 0), (side, width, 10 * max(side, width)))
+    scene.add_particles(shape, D_EQ, x, random_orientations(cfg["n"], rng))
+    sim = Simulation(scene, dt=cfg["dt"], backend=backend, nets=scenario_nets(cfg, backend, nets))
+    presize(sim)
+    return sim, [shape]
+
+
+def packed_metrics(rec: Recorder, side: float) -> dict:
+    """Porosity of the whole assembly (wall to wall, floor to the surface: the 95th percentile
+    of the grains' tops; as the paper's assembly porosity) and of its interior (one d_eq from
+    the walls and the floor, two below the surface: no wall effect), heights, speeds,
+    unbalanced force ratio, force distribution and fabric of a settled box."""
+    s, m = rec.sim.state, rec.sim.model
+    x, q = np.asarray(s.x), np.asarray(s.q)
+    sp, d = np.asarray(m.species), np.asarray(m.d_eq)
+    top = analysis.tops(rec.shapes, sp, d, x, q)
+    surface = float(np.percentile(top, 95))
+    inner = (D_EQ, D_EQ, D_EQ), (side - D_EQ, side - D_EQ, surface - 2 * D_EQ)
+    c = rec.sim.contacts()
+    ser = rec.arrays()
+    last = slice(max(0, len(ser["t"]) * 4 // 5), None)  # the last fifth of the run
+    return {"porosity": analysis.porosity(rec.shapes, sp, d, x, q, (0, 0, 0), (side, side, surface)),
+            "porosity_interior": analysis.porosity(rec.shapes, sp, d, x, q, *inner),
+            "surface": surface, "interior_box": [list(inner[0]), list(inner[1])],
+            "height": float(top.max()), "height_mean": float(top.mean()),
+            "speed_mean_final": float(ser["speed_mean"][-1]),
+            "speed_max_final": float(ser["speed_max"][-1]),
+            "unbalanced_final": float(ser["unbalanced"][-1]),
+            "contacts_per_particle": 2 * len(c.get("pp", {"fn": []})["fn"]) / m.n,
+            "fn_mean_cov_last_fifth": analysis.cov(ser["fn_mean_pp"][last]),
+            **contact_summary(c), **rec.timing()}
+
+
+def plots(rec: Recorder, out: Path, title: str) -> list[str]:
+    ser = rec.arrays()
+    c = rec.sim.contacts()
+    files = [plot_series(ser, [("height_max", "max height (m)"), ("height_mean", "mean height (m)"),
+                               ("speed_mean", "mean speed (m/s)"), ("unbalanced", "unbalanced force ratio")],
+                         out / "packing.png", title, logy=("speed_mean", "unbalanced"))]
+    if "pp" in c and len(c["pp"]["fn"]):
+        files.append(plot_force_distribution(c["pp"]["fn"], out / "force_distribution.png", title))
+        files.append(plot_rose(c["pp"]["normal"], c["pp"]["fn"], out / "fabric.png", title))
+    return [str(f) for f in files]
+
+
+def run(backend: str = "neural", preset: str = "quick", out: str | Path = "out/packing",
+        nets=None, seed: int = 0, log=print, **overrides) -> dict:
+    """Insert, settle, measure; writes metrics.json, series.npz, vtk/series.pvd and PNGs."""
+    cfg = config(PRESETS, preset, backend, nets, seed=seed, overrides=overrides)
+    out = Path(out)
+    with jax.enable_x64(True):
+        sim, shapes = build(cfg, backend, nets)
+        rec = Recorder(sim, shapes, out, cfg, cfg["every"], cfg["vtk_every"], log=log)
+        rec.stage("settle", int(round(cfg["duration"] / cfg["dt"])))
+        rec.frame()
+        rec.checkpoint()
+        metrics = {"scenario": "packing", **cfg, **packed_metrics(rec, cfg["side"])}
+        metrics["plots"] = plots(rec, out, f"packing, {backend}, {cfg['n']} grains")
+    write_metrics(out, metrics)
+    return metrics

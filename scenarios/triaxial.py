@@ -1,0 +1,131 @@
+"""Triaxial compression (paper Sec. 4.3, Figs. 25-27): a specimen (height / base = `aspect`;
+the paper's is 0.1 x 0.1 x 0.2 m) compacted isotropically by five servo walls to 100 kPa, then
+sheared by the top wall at constant speed while the four lateral walls hold 100 kPa, to 30 %
+axial strain. Unlike the paper, which packs the specimen under gravity, the grains start on a
+lattice without gravity (the usual DEM preparation of an element test); density is set in
+that compaction: dense specimens are compacted frictionless, loose ones with mu = 0.5; the
+shear runs at the paper's mu = 0.3. kn is 1e16 N/m^5, not the paper's 1e14: at 100 kPa the
+paper's stiffness lets 1 cm grains overlap by about 7 % of d_eq, which shrinks the specimen to
+a porosity near 0.2 (measured); at 1e16 the overlap is about 1.6 %. Stress and strain come from
+the walls (the Love-Weber average of the contacts is reported beside them at the end)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from jaxdem import analysis
+from jaxdem.shapes import sand
+
+from .common import KT, RHO, Recorder, config, contact_summary, lattice, plot_series, presize, \
+    random_orientations, scenario_nets, write_metrics
+
+PRESETS = {
+    "paper": {"n": 2150, "aspect": 2.0, "kn": 1e16, "isotropic": 0.5, "speed": 0.005, "strain": 0.3,
+              "dt": 1e-5, "every": 2000, "vtk_every": 25, "gain": 2e-6, "nets": "sand"},
+    "quick": {"n": 150, "aspect": 1.0, "kn": 1e16, "isotropic": 0.2, "speed": 0.05, "strain": 0.3,
+              "dt": 1e-5, "every": 500, "vtk_every": 20, "gain": 2e-6, "nets": "sand-fast"},
+}
+DENSITY = {"dense": 0.0, "loose": 0.5}  # friction during the isotropic compaction
+D_EQ, STRESS, MU, TOP = 0.01, 1e5, 0.3, 5
+
+
+def build(cfg: dict, backend: str, nets=None):
+    from jaxdem.engine.scene import Scene, Simulation
+
+    shape = sand(400)
+    rng = np.random.default_rng(cfg["seed"])
+    spacing = 2.05 * shape.r_bound * D_EQ
+    k = int(np.ceil((cfg["n"] / cfg["aspect"]) ** (1 / 3)))  # lattice sites per base edge
+    side = k * spacing
+    x = lattice(cfg["n"], (0, 0, 0), (side, side, 0), spacing, rng)
+    scene = Scene(gravity=(0, 0, 0), mu=DENSITY[cfg["density"]], kn=cfg["kn"], kt=KT)
+    scene.add_box((0, 0, 0), (side, side, spacing * np.ceil(cfg["n"] / k ** 2)),
+                  top=True, servo_stress=STRESS, servo_gain=cfg["gain"])
+    scene.add_particles(shape, D_EQ, x, random_orientations(cfg["n"], rng))
+    sim = Simulation(scene, dt=cfg["dt"], backend=backend, nets=scenario_nets(cfg, backend, nets))
+    presize(sim)
+    return sim, [shape]
+
+
+def cell(wall_x: np.ndarray) -> np.ndarray:
+    """Side lengths (3,) of the box from its wall positions (x-, x+, y-, y+, z-, z+)."""
+    return np.array([wall_x[2 * a + 1, a] - wall_x[2 * a, a] for a in range(3)])
+
+
+class _Triaxial(Recorder):
+    def extra(self, contacts: dict) -> dict:
+        s = self.sim.wall_stress()
+        sides = cell(np.asarray(self.sim.state.wall_x))
+        sig = np.array([0.5 * (s[0] + s[1]), 0.5 * (s[2] + s[3]), 0.5 * (s[4] + s[5])])
+        p = sig.mean()
+        solid = float(np.sum(np.asarray(self.sim.model.mass))) / RHO
+        return {"sigma": sig, "p": p, "q": sig[2] - 0.5 * (sig[0] + sig[1]),
+                "volume": float(np.prod(sides)), "height": sides[2],
+                "porosity": 1.0 - solid / float(np.prod(sides))}
+
+
+def love_weber(rec: Recorder) -> np.ndarray:
+    s = rec.sim.state
+    c = rec.sim.contacts()
+    x = np.asarray(s.x)
+    pp, pb = c["pp"], c["pb"]
+    f = pp["fn"][:, None] * pp["normal"] + pp["ft"]
+    fw = -pb["fn"][:, None] * pb["normal"] + pb["ft"]
+    return analysis.love_weber_stress(x[pp["j"]] - x[pp["i"]], f, float(np.prod(cell(np.asarray(s.wall_x)))),
+                                      pb["point"] - x[pb["p"]], fw)
+
+
+def run(backend: str = "neural", preset: str = "quick", out: str | Path = "out/triaxial",
+        nets=None, seed: int = 0, density: str = "dense", log=print, **overrides) -> dict:
+    """Prepare, compact isotropically, shear; writes the outputs, returns the metrics."""
+    if density not in DENSITY:
+        raise ValueError(f"unknown density {density!r}: use {sorted(DENSITY)}")
+    cfg = config(PRESETS, preset, backend, nets, seed=seed, density=density, overrides=overrides)
+    out = Path(out)
+    with jax.enable_x64(True):
+        sim, shapes = build(cfg, backend, nets)
+        rec = _Triaxial(sim, shapes, out, cfg, cfg["every"], cfg["vtk_every"], log=log)
+        rec.stage("isotropic", int(round(cfg["isotropic"] / cfg["dt"])))
+        h0 = rec.value("height_isotropic", lambda: rec.series["height"][-1])
+        v0 = rec.value("volume_isotropic", lambda: rec.series["volume"][-1])
+        n0 = rec.value("porosity_isotropic", lambda: rec.series["porosity"][-1])
+
+        def shear():
+            sim.set_material(mu=MU)
+            sim.set_wall(TOP, velocity=(0.0, 0.0, -cfg["speed"]))
+        rec.stage("shear", int(round(cfg["strain"] * h0 / cfg["speed"] / cfg["dt"])), setup=shear)
+        rec.frame()
+        rec.checkpoint()
+        ser = rec.arrays()
+        on = ser["stage"] == "shear"
+        axial = (h0 - ser["height"][on]) / h0
+        ratio = ser["q"][on] / ser["p"][on]
+        ev = np.log(v0 / ser["volume"][on])
+        lw = love_weber(rec)
+        p_lw, q_lw = analysis.p_q(lw)
+        peak = int(np.argmax(ratio))
+        metrics = {"scenario": "triaxial", **cfg, "porosity_isotropic": n0,
+                   "height_isotropic": h0, "q_over_p_peak": float(ratio[peak]),
+                   "axial_strain_at_peak": float(axial[peak]),
+                   "volumetric_strain_at_peak": float(ev[peak]),
+                   "q_over_p_final": float(np.mean(ratio[-max(1, len(ratio) // 10):])),
+                   "volumetric_strain_final": float(ev[-1]),
+                   "volumetric_strain_min": float(ev.min()),
+                   "axial_strain_final": float(axial[-1]),
+                   "lateral_stress_final": float(np.mean(ser["sigma"][on][-1][:2])),
+                   "p_love_weber": p_lw, "q_love_weber": q_lw,
+                   "p_walls_final": float(ser["p"][-1]), "q_walls_final": float(ser["q"][-1]),
+                   "inertial_number": analysis.inertial_number(cfg["speed"] / h0, D_EQ, STRESS, RHO),
+                   **contact_summary(sim.contacts()), **rec.timing()}
+        title = f"triaxial ({density}), {backend}, {cfg['n']} grains"
+        shear_ser = {"axial": axial, "q_over_p": ratio, "ev": ev, "porosity": ser["porosity"][on]}
+        metrics["plots"] = [str(plot_series(shear_ser, [("q_over_p", "q / p"),
+                                                        ("ev", "volumetric strain ln(V0/V)"),
+                                                        ("porosity", "porosity")],
+                                            out / "triaxial.png", title, x="axial",
+                                            xlabel="axial strain"))]
+    write_metrics(out, metrics)
+    return metrics

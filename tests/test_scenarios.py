@@ -1,0 +1,105 @@
+"""The quick presets of the paper's experiments, end to end, with physically sensible results;
+their outputs read back with VTK's own XML reader; `jaxdem compare`; resume."""
+
+import json
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+
+from jaxdem.cli import main
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("scenarios")
+    out = {}
+    for name, args in (("packing", []), ("column_collapse", []), ("triaxial", ["--density", "dense"]),
+                       ("triaxial_loose", ["--density", "loose"]),
+                       ("vertex_sweep", ["--backend", "both"])):
+        scene = "triaxial" if name.startswith("triaxial") else name
+        assert main(["run", scene, "--preset", "quick", "--out", str(root / name), *args]) == 0
+        out[name] = (root / name, json.loads((root / name / "metrics.json").read_text()))
+    return out
+
+
+def test_packing_settles_to_a_sensible_porosity(runs):
+    d, m = runs["packing"]
+    assert 0.35 <= m["porosity"] <= 0.50 and m["porosity_interior"] < m["porosity"]  # wall effect
+    assert m["speed_mean_final"] < 0.02 and m["unbalanced_final"] < 0.2
+    assert m["contacts_per_particle"] > 3
+    solid = m["n"] * np.pi / 6 * 0.01 ** 3
+    assert m["height"] == pytest.approx(solid / (0.6 * m["side"] ** 2), rel=0.35)
+    for f in ("packing.png", "force_distribution.png", "fabric.png", "series.npz"):
+        assert (d / f).stat().st_size > 0
+
+
+def test_packing_vtk_opens_with_the_vtk_reader(runs):
+    from vtkmodules.vtkIOXML import vtkXMLUnstructuredGridReader
+
+    from jaxdem.shapes import sand
+
+    d, m = runs["packing"]
+    pvd = ET.parse(d / "vtk" / "series.pvd").getroot()
+    sets = pvd.find("Collection").findall("DataSet")
+    assert len(sets) >= 4 and {s.get("part") for s in sets} == {"0", "1"}
+    last = [s.get("file") for s in sets if s.get("part") == "0"][-1]
+    r = vtkXMLUnstructuredGridReader()
+    r.SetFileName(str(d / "vtk" / last))
+    r.Update()
+    grid = r.GetOutput()
+    faces = len(sand(400).faces)
+    assert grid.GetNumberOfCells() == m["n"] * faces
+    assert grid.GetCellData().GetArray("speed").GetNumberOfTuples() == m["n"] * faces
+    zmin = grid.GetBounds()[4]
+    assert -1e-3 < zmin < 0.005  # the grains rest on the floor
+    w = vtkXMLUnstructuredGridReader()
+    w.SetFileName(str(d / "vtk" / last.replace("particles", "walls")))
+    w.Update()
+    assert w.GetOutput().GetNumberOfCells() == 5  # an open box
+
+
+def test_column_collapse_gives_a_repose_angle(runs):
+    _, m = runs["column_collapse"]
+    assert 15.0 <= m["repose_angle_deg"] <= 35.0
+    assert m["run_out"] > 0.5 * m["side"] and m["height"] < 0.8 * m["height_initial"]
+
+
+def test_triaxial_q_over_p_rises_then_levels_and_dense_dilates(runs):
+    dense, loose = runs["triaxial"][1], runs["triaxial_loose"][1]
+    for m in (dense, loose):
+        assert 0.5 < m["q_over_p_peak"] < 2.5 and m["q_over_p_final"] > 0.5
+        assert m["axial_strain_final"] == pytest.approx(0.3, abs=0.02)
+        assert m["lateral_stress_final"] == pytest.approx(1e5, rel=0.15)
+    assert dense["porosity_isotropic"] < loose["porosity_isotropic"]
+    assert 0.3 < dense["porosity_isotropic"] < 0.4
+    # dense: a peak early (then softening) and dilation after it
+    assert dense["axial_strain_at_peak"] < 0.15
+    assert dense["q_over_p_final"] < 0.9 * dense["q_over_p_peak"]
+    assert dense["volumetric_strain_final"] < dense["volumetric_strain_at_peak"] - 0.02
+    assert dense["q_over_p_peak"] > loose["q_over_p_peak"]
+
+
+def test_vertex_sweep_exact_slows_with_vertices_neural_does_not(runs):
+    _, m = runs["vertex_sweep"]
+    ex, nn = m["cundall"]["exact"], m["cundall"]["neural"]
+    v = [str(k) for k in m["vertices"]]
+    assert ex[v[0]] > ex[v[-1]]
+    assert all(nn[k] > ex[k] for k in v)
+
+
+def test_compare_writes_a_table_and_plots(runs, tmp_path):
+    a = runs["triaxial"][0]
+    b = runs["triaxial_loose"][0]
+    assert main(["compare", str(a), str(b), "--out", str(tmp_path)]) == 0
+    text = (tmp_path / "compare.md").read_text()
+    assert "q_over_p_peak" in text and (tmp_path / "compare.png").stat().st_size > 0
+    assert main(["compare", str(a), str(runs["packing"][0]), "--out", str(tmp_path)]) == 2
+
+
+def test_a_finished_run_resumes_without_rerunning(runs, capsys):
+    d, m = runs["packing"]
+    assert main(["run", "packing", "--preset", "quick", "--out", str(d)]) == 0
+    again = json.loads((d / "metrics.json").read_text())
+    assert again["porosity"] == pytest.approx(m["porosity"], rel=1e-9)
+    assert again["steps"] == m["steps"]
