@@ -81,9 +81,10 @@ def unbalanced_force_ratio(net_force: ArrayLike, contact_force: ArrayLike) -> fl
     return float(np.linalg.norm(np.asarray(net_force, float), axis=-1).mean() / fc.mean())
 
 
-def force_distribution(fn: ArrayLike, bins: int = 40, weak: float = 0.3) -> dict:
+def force_distribution(fn: ArrayLike, bins: int = 40, weak: float = 0.3, top: float = 7.0) -> dict:
     """Normal contact forces normalised by their mean: histogram (density over f / f_mean),
-    the fraction of weak contacts (f < weak f_mean) and of strong ones (f > f_mean)."""
+    the fraction of weak contacts (f < weak f_mean) and of strong ones (weak f_mean <= f <=
+    top f_mean), as the paper's Sec. 4.1 splits them."""
     fn = np.asarray(fn, float)
     if not len(fn):
         return {"mean": 0.0, "weak_fraction": float("nan"), "strong_fraction": float("nan"),
@@ -91,7 +92,7 @@ def force_distribution(fn: ArrayLike, bins: int = 40, weak: float = 0.3) -> dict
     r = fn / fn.mean()
     dens, edges = np.histogram(r, bins=bins, range=(0, max(4.0, float(r.max()))), density=True)
     return {"mean": float(fn.mean()), "weak_fraction": float(np.mean(r < weak)),
-            "strong_fraction": float(np.mean(r > 1.0)), "edges": edges.tolist(),
+            "strong_fraction": float(np.mean((r >= weak) & (r <= top))), "edges": edges.tolist(),
             "density": dens.tolist()}
 
 
@@ -172,6 +173,17 @@ def surface_profile(x: ArrayLike, top: ArrayLike, bin_width: float) -> tuple[Arr
             centres.append(0.5 * (edges[b] + edges[b + 1]))
             heights.append(top[k == b].max())
     return np.asarray(centres), np.asarray(heights)
+
+
+def surface_height(x: ArrayLike, top: ArrayLike, lo, hi, bin_width: float) -> float:
+    """Mean free-surface height of a packing: the highest top in each (x, y) column of
+    `bin_width` over [lo, hi] (x, y), averaged over the columns that hold a grain."""
+    x, top = np.asarray(x, float), np.asarray(top, float)
+    nb = np.maximum(1, np.floor((np.asarray(hi, float)[:2] - np.asarray(lo, float)[:2]) / bin_width)).astype(int)
+    k = np.clip(((x[:, :2] - np.asarray(lo, float)[:2]) / bin_width).astype(int), 0, nb - 1)
+    best = np.full(nb, -np.inf)
+    np.maximum.at(best, (k[:, 0], k[:, 1]), top)
+    return float(best[np.isfinite(best)].mean())
 
 
 def repose_angle(x: ArrayLike, top: ArrayLike, bin_width: float, lo: float = 0.15,

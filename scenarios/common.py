@@ -24,9 +24,9 @@ from jaxdem.rotations import random_quaternions
 
 G = 9.81
 RHO = 2650.0
-# The paper's k_t = 1e5, read as N/m over a typical 1 cm grain contact area of 3e-5 m^2: in this
-# code's law (dF_t = -k_t A v_t dt, k_t in N/m^3) the paper's number itself gives springs of
-# 3 N/m, so soft that friction never mobilises (README, "Note on the paper's k_t").
+# The paper's k_t = 1e5, read as N/m over a typical 1 cm grain contact area of 3e-5 m^2. Taken
+# as N/m^3 in this code's law (dF_t = -k_t A v_t dt) it gives springs of 0.1-3 N/m (areas of
+# 1e-6 to 3e-5 m^2), so soft that friction never mobilises (README, "Note on the paper's k_t").
 KT = 3e9
 
 

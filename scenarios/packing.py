@@ -43,15 +43,15 @@ def build(cfg: dict, backend: str, nets=None):
 
 
 def packed_metrics(rec: Recorder, side: float) -> dict:
-    """Porosity of the whole assembly (wall to wall, floor to the surface: the 95th percentile
-    of the grains' tops; as the paper's assembly porosity) and of its interior (one d_eq from
+    """Porosity of the whole assembly (wall to wall, floor to the mean free-surface height:
+    the highest grain top per d_eq-wide column, averaged; as the paper's assembly porosity) and of its interior (one d_eq from
     the walls and the floor, two below the surface: no wall effect), heights, speeds,
     unbalanced force ratio, force distribution and fabric of a settled box."""
     s, m = rec.sim.state, rec.sim.model
     x, q = np.asarray(s.x), np.asarray(s.q)
     sp, d = np.asarray(m.species), np.asarray(m.d_eq)
     top = analysis.tops(rec.shapes, sp, d, x, q)
-    surface = float(np.percentile(top, 95))
+    surface = analysis.surface_height(x, top, (0, 0), (side, side), D_EQ)
     inner = (D_EQ, D_EQ, D_EQ), (side - D_EQ, side - D_EQ, surface - 2 * D_EQ)
     c = rec.sim.contacts()
     ser = rec.arrays()

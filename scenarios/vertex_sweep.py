@@ -19,7 +19,7 @@ from .common import config, write_metrics
 PRESETS = {
     "paper": {"n": 512, "d_eq": 0.1, "side": 1.0, "dt": 1e-4, "vertices": [200, 500, 1000, 2000, 5000],
               "steps": {"neural": 200, "exact": 5}, "threads": 1},
-    "quick": {"n": 64, "d_eq": 0.1, "side": 0.4, "dt": 1e-4, "vertices": [200, 500],
+    "quick": {"n": 60, "d_eq": 0.01, "side": 0.1, "dt": 1e-5, "vertices": [200, 500],
               "steps": {"neural": 50, "exact": 2}, "threads": 1},
 }
 

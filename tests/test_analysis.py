@@ -35,7 +35,9 @@ def test_unbalanced_force_ratio_and_force_distribution():
     assert analysis.unbalanced_force_ratio([[0, 0, 1.0], [0, 0, 3.0]], [[2.0, 0, 0]]) == 1.0
     d = analysis.force_distribution([0.1, 1.0, 1.9])
     assert d["mean"] == pytest.approx(1.0)
-    assert d["weak_fraction"] == pytest.approx(1 / 3) and d["strong_fraction"] == pytest.approx(1 / 3)
+    assert d["weak_fraction"] == pytest.approx(1 / 3) and d["strong_fraction"] == pytest.approx(2 / 3)
+    tail = analysis.force_distribution([0.5] * 8 + [1.0, 20.0])  # mean 2.5: 8 weak, 0.4, 8 (> 7)
+    assert tail["weak_fraction"] == pytest.approx(0.8) and tail["strong_fraction"] == pytest.approx(0.1)
     assert np.sum(np.asarray(d["density"]) * np.diff(d["edges"])) == pytest.approx(1.0)
 
 
@@ -70,6 +72,12 @@ def test_strain_inertial_number_cov_and_cundall():
     assert analysis.inertial_number(0.05, 0.01, 1e5, 2650.0) == pytest.approx(0.05 * 0.01 / np.sqrt(1e5 / 2650))
     assert analysis.cov([2.0, 2.0, 2.0]) == 0.0 and analysis.cov([1.0, 3.0]) == pytest.approx(0.5)
     assert analysis.cundall_number(100, 2400, 2.0) == 120_000
+
+
+def test_surface_height_averages_the_column_maxima():
+    x = np.array([[0.5, 0.5, 0], [0.5, 0.5, 0], [1.5, 0.5, 0], [0.5, 1.5, 0]])
+    top = np.array([1.0, 3.0, 2.0, 4.0])  # columns (0,0): 3, (1,0): 2, (0,1): 4; (1,1) empty
+    assert analysis.surface_height(x, top, (0, 0), (2, 2), 1.0) == pytest.approx(3.0)
 
 
 def test_repose_angle_of_a_synthetic_slope():

@@ -25,11 +25,13 @@ def runs(tmp_path_factory):
 
 def test_packing_settles_to_a_sensible_porosity(runs):
     d, m = runs["packing"]
-    assert 0.35 <= m["porosity"] <= 0.50 and m["porosity_interior"] < m["porosity"]  # wall effect
+    # interior: no wall effect; the whole box (6 d_eq wide, 3-4 grains deep) is looser
+    assert 0.35 <= m["porosity_interior"] <= 0.50 and m["porosity_interior"] < m["porosity"] < 0.55
     assert m["speed_mean_final"] < 0.02 and m["unbalanced_final"] < 0.2
     assert m["contacts_per_particle"] > 3
     solid = m["n"] * np.pi / 6 * 0.01 ** 3
-    assert m["height"] == pytest.approx(solid / (0.6 * m["side"] ** 2), rel=0.35)
+    assert m["surface"] == pytest.approx(solid / ((1 - m["porosity"]) * m["side"] ** 2), rel=0.15)
+    assert m["height"] > m["surface"]
     for f in ("packing.png", "force_distribution.png", "fabric.png", "series.npz"):
         assert (d / f).stat().st_size > 0
 

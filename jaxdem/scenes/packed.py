@@ -45,9 +45,9 @@ def _rain_spheres(n: int, d: float, side: float, rng: np.random.Generator, log) 
     lattice[:, :2] += rng.uniform(-0.02, 0.02, (n, 2)) * d
     sc = _box_scene(side, 10 * side, damping=0.2)  # c = 0.7 would slow the free fall to 0.3 g
     sc.add_spheres(d, lattice)
-    scale = d / 0.01  # steps and speeds of the 1 cm case, scaled to this size
-    sim = Simulation(sc, dt=2e-5 * scale)
-    for _ in range(50):
+    scale = d / 0.01  # falls and speeds grow with the size; dt may not (stiffer contacts)
+    sim = Simulation(sc, dt=2e-5)
+    for _ in range(int(50 * max(1.0, np.sqrt(scale)))):
         out = sim.run(1000, chunk=1000, log=log)
         if out["max_speed"][-1] < 0.05 * np.sqrt(scale):
             break
