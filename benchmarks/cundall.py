@@ -75,21 +75,22 @@ def profile(nets: str | None) -> dict:
         _, at, _ = compact(cand, caps[0])
         rel, q_rel = relative_pose(s.x[i][at], s.q[i][at], s.x[j][at], s.q[j][at], m.d_eq[i][at])
         feats = net.features(jnp.concatenate([rel, q_rel], -1).astype(jnp.float32))
+        steps = 50
+        scan = jax.jit(lambda st, n_: jax.lax.scan(
+            lambda c, _: (step(m, *c, caps), None), (st, n_), None, length=steps)[0])
         t = {
-            "step": _median_time(jax.jit(lambda st, n_: step(m, st, n_, caps)), s, nb),
+            "step, in a scan of 50 (per step)": _median_time(scan, s, nb, reps=5) / steps,
+            "step, one jitted call": _median_time(jax.jit(lambda st, n_: step(m, st, n_, caps)), s, nb),
             "neighbour list check": _median_time(jax.jit(lambda x, n_: n_.update(x - m.domain_lo)), s.x, nb),
             "neighbour list rebuild": _median_time(
                 jax.jit(lambda x, n_: n_.update(x - m.domain_lo + sim.skin)), s.x, nb),
             "evaluate (all forces)": _median_time(jax.jit(lambda st, n_: evaluate(m, st, n_, caps)), s, nb),
             "pair forces": _median_time(jax.jit(lambda st, idx: pair_forces(m, st, idx, omega, caps)), s, nb.idx),
             "wall forces": _median_time(jax.jit(lambda st: wall_forces(m, st, omega, caps)), s),
-            "features": _median_time(jax.jit(lambda r, q: net.features(jnp.concatenate([r, q], -1).astype(jnp.float32))), rel, q_rel),
-            "classifier": _median_time(jax.jit(lambda f: net.log_probs(f)), feats),
-            "regressor": _median_time(jax.jit(lambda f: net.predict(f)), feats[: caps[1]]),
+            "features (candidate buffer)": _median_time(jax.jit(lambda r, q: net.features(jnp.concatenate([r, q], -1).astype(jnp.float32))), rel, q_rel),
+            "classifier (candidate buffer)": _median_time(jax.jit(lambda f: net.log_probs(f)), feats),
+            "regressor (contact buffer)": _median_time(jax.jit(lambda f: net.regress(f)), feats[: caps[1]]),
         }
-    t["integration and rest"] = t["step"] - t["evaluate (all forces)"] - t["neighbour list check"]
-    t["pair bookkeeping (compaction, history, scatter)"] = (
-        t["pair forces"] - t["features"] - t["classifier"] - t["regressor"])
     return {"seconds": t, "caps": caps, "neighbour_slots": int(nb.idx.shape[1]),
             "rebuilds_in_benchmark": "rare: the packing is at rest (rebuild when a grain moves skin/2)"}
 
@@ -157,6 +158,8 @@ def render(rows: list[dict], prof: dict) -> str:
         lines += ["", f"### Where a neural step's time goes (nets {name}, 2 threads, medians)", "",
                   f"Buffers: candidates {p['caps'][0]}, contacts {p['caps'][1]}, walls {p['caps'][2]}; "
                   f"{p['neighbour_slots']} neighbour slots. Rebuilds: {p['rebuilds_in_benchmark']}.", "",
+                  "Each piece is one jitted call timed alone, so the pieces carry call overheads "
+                  "and do not sum to the step inside a scan (the first row, the real cost).", "",
                   "| piece | ms |", "|---|---|"]
         lines += [f"| {k} | {1e3 * v:.2f} |" for k, v in p["seconds"].items()]
     lines.append(MARK_END)

@@ -2,7 +2,9 @@
 
 Conventions: stress is positive in compression; contact rows give the force on the cue j
 (pp: f = fn n + ft, normal n from i to j) and the branch vector l = x_j - x_i; wall rows give
-the force on the particle and the lever r = x_contact - x_particle.
+the force on the particle and the lever r from its centroid to where the force's line of action
+meets the wall plane (not the line's point nearest the centroid, which the engine reports as the
+contact point: that would change the normal-normal component).
 """
 
 from __future__ import annotations

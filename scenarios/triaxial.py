@@ -7,7 +7,8 @@ that compaction: dense specimens are compacted frictionless, loose ones with mu 
 shear runs at the paper's mu = 0.3. kn is 1e16 N/m^5, not the paper's 1e14: at 100 kPa the
 paper's stiffness lets 1 cm grains overlap by about 7 % of d_eq, which shrinks the specimen to
 a porosity near 0.2 (measured); at 1e16 the overlap is about 1.6 %. Stress and strain come from
-the walls (the Love-Weber average of the contacts is reported beside them at the end)."""
+the walls, which are frictionless like a membrane (the Love-Weber average of the contacts is
+reported beside them at the end)."""
 
 from __future__ import annotations
 
@@ -41,7 +42,7 @@ def build(cfg: dict, backend: str, nets=None):
     k = int(np.ceil((cfg["n"] / cfg["aspect"]) ** (1 / 3)))  # lattice sites per base edge
     side = k * spacing
     x = lattice(cfg["n"], (0, 0, 0), (side, side, 0), spacing, rng)
-    scene = Scene(gravity=(0, 0, 0), mu=DENSITY[cfg["density"]], kn=cfg["kn"], kt=KT)
+    scene = Scene(gravity=(0, 0, 0), mu=DENSITY[cfg["density"]], kn=cfg["kn"], kt=KT, wall_mu=0.0)
     scene.add_box((0, 0, 0), (side, side, spacing * np.ceil(cfg["n"] / k ** 2)),
                   top=True, servo_stress=STRESS, servo_gain=cfg["gain"])
     scene.add_particles(shape, D_EQ, x, random_orientations(cfg["n"], rng))
@@ -68,14 +69,20 @@ class _Triaxial(Recorder):
 
 
 def love_weber(rec: Recorder) -> np.ndarray:
+    """Love-Weber stress of the specimen from its contacts. A wall's lever runs from the grain's
+    centroid to where the force's line of action meets the wall plane (the reported contact
+    point is the line's point nearest the centroid, which is no lever)."""
     s = rec.sim.state
     c = rec.sim.contacts()
-    x = np.asarray(s.x)
+    x, wx = np.asarray(s.x), np.asarray(s.wall_x)
+    wn = np.asarray(rec.sim.model.wall_normal)
     pp, pb = c["pp"], c["pb"]
     f = pp["fn"][:, None] * pp["normal"] + pp["ft"]
     fw = -pb["fn"][:, None] * pb["normal"] + pb["ft"]
-    return analysis.love_weber_stress(x[pp["j"]] - x[pp["i"]], f, float(np.prod(cell(np.asarray(s.wall_x)))),
-                                      pb["point"] - x[pb["p"]], fw)
+    t = np.sum((pb["point"] - wx[pb["w"]]) * wn[pb["w"]], -1)
+    on_wall = pb["point"] + t[:, None] * pb["normal"]
+    return analysis.love_weber_stress(x[pp["j"]] - x[pp["i"]], f, float(np.prod(cell(wx))),
+                                      on_wall - x[pb["p"]], fw)
 
 
 def run(backend: str = "neural", preset: str = "quick", out: str | Path = "out/triaxial",

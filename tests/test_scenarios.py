@@ -73,6 +73,9 @@ def test_triaxial_q_over_p_rises_then_levels_and_dense_dilates(runs):
         assert 0.5 < m["q_over_p_peak"] < 2.5 and m["q_over_p_final"] > 0.5
         assert m["axial_strain_final"] == pytest.approx(0.3, abs=0.02)
         assert m["lateral_stress_final"] == pytest.approx(1e5, rel=0.15)
+        # the contacts' Love-Weber average equals the frictionless walls' stresses
+        assert m["p_love_weber"] == pytest.approx(m["p_walls_final"], rel=0.03)
+        assert m["q_love_weber"] == pytest.approx(m["q_walls_final"], rel=0.05)
     assert dense["porosity_isotropic"] < loose["porosity_isotropic"]
     assert 0.3 < dense["porosity_isotropic"] < 0.4
     # dense: a peak early (then softening) and dilation after it

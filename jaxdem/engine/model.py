@@ -28,8 +28,8 @@ def _pytree(data: tuple[str, ...]):
     return wrap
 
 
-@_pytree(data=("species", "mass", "inertia", "d_eq", "r_bound", "r_trained", "kn", "kt", "mu", "damping", "gravity",
-               "dt", "wall_normal", "servo_stress", "servo_area", "servo_span", "servo_gain", "domain_lo", "pp_params",
+@_pytree(data=("species", "mass", "inertia", "d_eq", "r_bound", "r_trained", "kn", "kt", "mu", "wall_mu", "damping",
+               "gravity", "dt", "wall_normal", "servo_stress", "servo_area", "servo_span", "servo_gain", "domain_lo", "pp_params",
                "pb_params"))
 @dataclass(frozen=True)
 class Model:
@@ -44,7 +44,8 @@ class Model:
     r_trained: Array  # (N,) 0.9 r_inner in metres: the nets' training range ends where these overlap
     kn: Array  # N/m^5: F = kn V A
     kt: Array  # N/m^3: dF_t = -kt A v_t dt
-    mu: Array
+    mu: Array  # particle-particle friction coefficient
+    wall_mu: Array  # particle-wall friction coefficient
     damping: Array  # local (Cundall) damping coefficient c
     gravity: Array  # (3,)
     dt: Array

@@ -53,6 +53,7 @@ class Scene:
     kt: float = 1e5
     mu: float = 0.3
     damping: float = 0.7
+    wall_mu: float | None = None  # particle-wall friction (None: mu); 0 for membrane-like walls
     groups: list = field(default_factory=list)
     walls: list = field(default_factory=list)
 
@@ -248,7 +249,9 @@ class Simulation:
             r_trained = np.zeros_like(r_trained)  # only the nets have a training range
         model = Model(species=jnp.asarray(rep(group_species), jnp.int32), mass=f(mass),
                       inertia=f(inertia), d_eq=f(d_eq), r_bound=f(r_bound), r_trained=f(r_trained),
-                      kn=f(scene.kn), kt=f(scene.kt), mu=f(scene.mu), damping=f(scene.damping),
+                      kn=f(scene.kn), kt=f(scene.kt), mu=f(scene.mu),
+                      wall_mu=f(scene.mu if scene.wall_mu is None else scene.wall_mu),
+                      damping=f(scene.damping),
                       gravity=f(scene.gravity), dt=f(dt), wall_normal=wall_n,
                       servo_stress=f(servo[:, 0]), servo_area=f(servo[:, 1]),
                       servo_span=jnp.asarray(span, jnp.int32), servo_gain=f(servo[:, 2]),
@@ -425,13 +428,14 @@ class Simulation:
                 self.model = replace(m, servo_stress=m.servo_stress.at[k].set(servo_stress),
                                      servo_gain=m.servo_gain.at[k].set(gain))
 
-    def set_material(self, mu: float | None = None, damping: float | None = None) -> None:
+    def set_material(self, mu: float | None = None, damping: float | None = None,
+                     wall_mu: float | None = None) -> None:
         """Change friction or local damping between stages (no recompile), e.g. a dense triaxial
         specimen packed frictionless and sheared at mu = 0.3; springs above the new cap are
         clipped at the next step."""
         with jax.enable_x64(self.dtype == jnp.float64):
-            kw = {k: jnp.asarray(v, self.dtype) for k, v in (("mu", mu), ("damping", damping))
-                  if v is not None}
+            kw = {k: jnp.asarray(v, self.dtype) for k, v in
+                  (("mu", mu), ("damping", damping), ("wall_mu", wall_mu)) if v is not None}
             self.model = replace(self.model, **kw)
 
     def contacts(self) -> dict[str, dict[str, np.ndarray]]:

@@ -29,14 +29,15 @@ def _safe_unit(v: Array) -> Array:
     return jnp.where(n > 0, v / jnp.where(n > 0, n, 1.0), 0.0)
 
 
-def tangential(ft_old: Array, n: Array, v_t: Array, area: Array, fn: Array, model: Model) -> Array:
+def tangential(ft_old: Array, n: Array, v_t: Array, area: Array, fn: Array, model: Model,
+               mu: Array) -> Array:
     """Incremental tangential spring: the stored force is turned into the current tangent plane
     (magnitude kept), incremented by -kt A v_t dt and capped at mu |F_n|."""
     proj = ft_old - jnp.sum(ft_old * n, -1, keepdims=True) * n
     ft = _safe_unit(proj) * jnp.linalg.norm(ft_old, axis=-1, keepdims=True)
     ft = ft - (model.kt * area * model.dt)[..., None] * v_t
     mag = jnp.linalg.norm(ft, axis=-1, keepdims=True)
-    cap = (model.mu * fn)[..., None]
+    cap = (mu * fn)[..., None]
     return jnp.where(mag > cap, ft * cap / jnp.where(mag > 0, mag, 1.0), ft)
 
 
@@ -150,7 +151,7 @@ def pair_forces(model: Model, state: State, idx: Array, omega: Array, caps):
     ri, rj = c - state.x[i], c - state.x[j]
     v_rel = (state.v[j] + jnp.cross(omega[j], rj)) - (state.v[i] + jnp.cross(omega[i], ri))
     v_t = v_rel - jnp.sum(v_rel * nrm, -1, keepdims=True) * nrm
-    ft = tangential(state.hist_f[src], nrm, v_t, area, fn, model)
+    ft = tangential(state.hist_f[src], nrm, v_t, area, fn, model, model.mu)
     ft = jnp.where(live[:, None], ft, 0.0)
     f = fn[:, None] * nrm + ft  # on j
     force = jnp.zeros((n, 3), f.dtype).at[j].add(f).at[i].add(-f)
@@ -212,7 +213,8 @@ def wall_forces(model: Model, state: State, omega: Array, caps):
     r = g["point"] - state.x[p]
     v_rel = state.v[p] + jnp.cross(omega[p], r) - state.wall_v[k]
     v_t = v_rel - jnp.sum(v_rel * nrm, -1, keepdims=True) * nrm
-    ft = jnp.where(live[:, None], tangential(state.hist_w[p, k], nrm, v_t, area, fn, model), 0.0)
+    ft = jnp.where(live[:, None], tangential(state.hist_w[p, k], nrm, v_t, area, fn, model,
+                                                model.wall_mu), 0.0)
     f = -fn[:, None] * nrm + ft  # on the particle
     force = jnp.zeros((n, 3), f.dtype).at[p].add(f)
     torque = jnp.zeros((n, 3), f.dtype).at[p].add(jnp.cross(r, f))
