@@ -104,13 +104,21 @@ def main() -> None:
     ap.add_argument("--nets", nargs="*", default=[None, "sand-fast"],
                     help="neural nets to time (None: the shipped sand nets)")
     ap.add_argument("--render", action="store_true", help="only rewrite the section from --json")
+    ap.add_argument("--vertices", type=int, nargs="*", default=[400, 5000])
+    ap.add_argument("--keep", action="store_true",
+                    help="keep --json's rows at the vertex counts not measured now (marked earlier)")
     args = ap.parse_args()
     if args.render:
         res = json.loads(Path(args.json).read_text())
         write_section(Path(args.out), render(res["rows"], res["profile"]), MARK_BEGIN, MARK_END)
         return
     rows = []
-    for vertices in (400, 5000):
+    if args.keep and Path(args.json).exists():
+        old = json.loads(Path(args.json).read_text())["rows"]
+        rows = [dict(r, earlier=r.get("earlier") or "earlier run: older step code, cores shared")
+                for r in old
+                if r["vertices"] not in args.vertices]
+    for vertices in args.vertices:
         for threads in (1, 2):
             for nets in args.nets:
                 rows.append(bench("neural", vertices, args.neural_steps, threads, nets))
@@ -130,12 +138,13 @@ def render(rows: list[dict], prof: dict) -> str:
              "dt 1e-5 s) in a 0.1 m box, made once by `jaxdem.scenes.packed` and cached; each row "
              "is one `jaxdem bench cundall` process (command below), timed after compilation. "
              "Cundall number = steps x particles / wall second.", "",
-             "| backend | nets | vertices | threads | steps | seconds | Cundall | compile s | contacts/particle |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "| backend | nets | vertices | threads | steps | seconds | Cundall | compile s | contacts/particle | run |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['backend']} | {r.get('nets', '') or ''} | {r['vertices']} | {r['threads']} | "
                      f"{r['steps']} | {r['seconds']:.2f} | {r['cundall']:.3g} | "
-                     f"{r['compile_seconds']:.1f} | {r['contacts_per_particle']:.2f} |")
+                     f"{r['compile_seconds']:.1f} | {r['contacts_per_particle']:.2f} | "
+                     f"{r.get('earlier') or 'this run'} |")
     lines += ["", "Ratios, same threads and vertices, measured in this run:", ""]
     for v in (400, 5000):
         for t in (1, 2):

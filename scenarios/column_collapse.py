@@ -13,7 +13,7 @@ import numpy as np
 from jaxdem import analysis
 
 from . import packing
-from .common import Recorder, config, contact_summary, plot_series, write_metrics
+from .common import Recorder, config, contact_summary, plot_series, save_figure, write_metrics
 
 PRESETS = {
     "paper": {"n": 2400, "side": 0.1, "duration": 1.0, "collapse": 5.0, "dt": 1e-5, "every": 1000,
@@ -54,11 +54,7 @@ def plot_profile(rec: Recorder, fit: dict, out: Path, title: str) -> Path:
     ax.set_ylabel("z (m)")
     ax.set_aspect("equal")
     ax.legend(fontsize=8)
-    ax.set_title(title)
-    fig.tight_layout()
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
-    return out
+    return save_figure(fig, out, title)
 
 
 def run(backend: str = "neural", preset: str = "quick", out: str | Path = "out/column_collapse",

@@ -223,6 +223,18 @@ class Recorder:
                 "cundall": analysis.cundall_number(steps, n, sec) if sec else float("nan")}
 
 
+def save_figure(fig, path: Path, title: str | None = None, suptitle: bool = False) -> Path:
+    """Title, tight layout, PNG at 120 dpi, close."""
+    import matplotlib.pyplot as plt
+
+    if title:
+        (fig.suptitle if suptitle else fig.axes[0].set_title)(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
 def plot_series(series: dict, keys: list[tuple[str, str]], path: Path, title: str,
                 x: str = "t", xlabel: str = "time (s)", logy: tuple[str, ...] = ()) -> Path:
     """One panel per (key, label) against time, in the style of the paper's Figs. 15-18."""
@@ -239,11 +251,7 @@ def plot_series(series: dict, keys: list[tuple[str, str]], path: Path, title: st
         if k in logy:
             ax.set_yscale("log")
         ax.grid(alpha=0.3)
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, title, suptitle=True)
 
 
 def plot_force_distribution(fn: np.ndarray, path: Path, title: str) -> Path:
@@ -260,11 +268,8 @@ def plot_force_distribution(fn: np.ndarray, path: Path, title: str) -> Path:
     ax.set_yscale("log")
     ax.set_xlabel("f / <f>")
     ax.set_ylabel("probability density")
-    ax.set_title(f"{title}: weak {d['weak_fraction']:.2f}, strong {d['strong_fraction']:.2f}")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, f"{title}: weak {d['weak_fraction']:.2f}, strong "
+                                  f"{d['strong_fraction']:.2f}")
 
 
 def plot_rose(normals: np.ndarray, fn: np.ndarray, path: Path, title: str, bins: int = 24) -> Path:
@@ -286,11 +291,7 @@ def plot_rose(normals: np.ndarray, fn: np.ndarray, path: Path, title: str, bins:
     for ax, val, lab in zip(axes, (count, force), ("contact normals", "mean normal force (N)")):
         ax.bar(0.5 * (edges[1:] + edges[:-1]), val, width=2 * np.pi / bins, alpha=0.7)
         ax.set_title(lab, fontsize=9)
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, title, suptitle=True)
 
 
 def contact_summary(c: dict) -> dict:

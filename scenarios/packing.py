@@ -44,9 +44,9 @@ def build(cfg: dict, backend: str, nets=None):
 
 def packed_metrics(rec: Recorder, side: float) -> dict:
     """Porosity of the whole assembly (wall to wall, floor to the mean free-surface height:
-    the highest grain top per d_eq-wide column, averaged; as the paper's assembly porosity) and of its interior (one d_eq from
-    the walls and the floor, two below the surface: no wall effect), heights, speeds,
-    unbalanced force ratio, force distribution and fabric of a settled box."""
+    the highest grain top per d_eq-wide column, averaged; as the paper's assembly porosity)
+    and of its interior (one d_eq from the walls and the floor, two below the surface: no
+    wall effect), heights, speeds, unbalanced force ratio, force distribution and fabric."""
     s, m = rec.sim.state, rec.sim.model
     x, q = np.asarray(s.x), np.asarray(s.q)
     sp, d = np.asarray(m.species), np.asarray(m.d_eq)

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .common import config, write_metrics
+from .common import config, save_figure, write_metrics
 
 PRESETS = {
     "paper": {"n": 512, "d_eq": 0.1, "side": 1.0, "dt": 1e-4, "vertices": [200, 500, 1000, 2000, 5000],
@@ -53,11 +53,7 @@ def plot(rows: list[dict], path: Path, title: str) -> Path:
     ax.set_ylabel("Cundall number (1 thread)")
     ax.legend()
     ax.grid(alpha=0.3, which="both")
-    ax.set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, title)
 
 
 def run(backend: str = "both", preset: str = "quick", out: str | Path = "out/vertex_sweep",
