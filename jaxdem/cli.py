@@ -129,12 +129,16 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("b", help="run directory to compare with")
     c.add_argument("--out", required=True, help="directory for compare.md and the PNGs")
     b = sub.add_parser("bench", help="measure speed")
-    b.add_argument("what", choices=["cundall"],
-                   help="cundall: steps x particles / second on a cached dense packing of sand grains")
-    b.add_argument("--backend", choices=["neural", "exact"], default="neural")
+    b.add_argument("what", choices=["cundall", "gradients"],
+                   help="cundall: steps x particles / second on a cached dense packing of sand "
+                        "grains; gradients: reverse-mode derivatives of a run against finite "
+                        "differences (max_rel_error) and reverse-mode memory per step")
+    b.add_argument("--backend", choices=["neural", "exact", "sphere"], default="neural",
+                   help="sphere: gradients only")
     b.add_argument("--n", type=_positive("--n"), default=2400)
     b.add_argument("--vertices", type=_positive("--vertices"), default=400)
-    b.add_argument("--steps", type=_positive("--steps"), default=100)
+    b.add_argument("--steps", type=_positive("--steps"), default=None,
+                   help="steps timed (cundall, default 100) or differentiated (gradients, 1000)")
     b.add_argument("--threads", type=_positive("--threads"), default=None,
                    help="cores to use (default: all); the exact backend's worker processes too")
     b.add_argument("--nets", default=None, help="neural: a nets directory or shipped name (default sand)")
@@ -149,7 +153,11 @@ def cmd_bench(args: argparse.Namespace) -> int:
     from .bench import cundall, limit_threads
 
     limit_threads(args.threads)
-    m = cundall(args.backend, n=args.n, vertices=args.vertices, steps=args.steps,
+    if args.what == "gradients":
+        return _bench_gradients(args)
+    if args.backend == "sphere":
+        raise ValueError("bench cundall measures sand grains: --backend neural or exact")
+    m = cundall(args.backend, n=args.n, vertices=args.vertices, steps=args.steps or 100,
                 threads=args.threads, nets=args.nets, d_eq=args.d_eq, side=args.side, dt=args.dt)
     if args.json:
         print(json.dumps(m))
@@ -157,6 +165,26 @@ def cmd_bench(args: argparse.Namespace) -> int:
         print(f"{m['backend']}: {m['n']} grains x {m['steps']} steps in {m['seconds']:.2f} s "
               f"(compile {m['compile_seconds']:.1f} s) on {m['threads']} threads: Cundall number "
               f"{m['cundall']:.3g}; {m['contacts_per_particle']:.2f} contacts per particle")
+    return 0
+
+
+def _bench_gradients(args: argparse.Namespace) -> int:
+    from .diff import check_gradients, memory_per_step
+    from .nets import load_nets
+
+    if args.backend == "exact":
+        raise ValueError("the exact backend has no derivative: --backend neural or sphere")
+    nets = None if args.nets is None else load_nets(args.nets)
+    m = check_gradients(args.backend, steps=args.steps or 1000, nets=nets,
+                        log=(lambda *_: None) if args.json else print)
+    m["memory"] = memory_per_step(args.backend, nets=nets, log=lambda *_: None)
+    if args.json:
+        print(json.dumps(m))
+    else:
+        mem = m["memory"]["bytes_per_step"]
+        print(f"{m['backend']}, {m['steps']} steps: max relative error against finite differences "
+              f"{m['max_rel_error']:.2e}; reverse-mode memory per step {mem['checkpointed']:.0f} B "
+              f"checkpointed, {mem['plain']:.0f} B plain")
     return 0
 
 

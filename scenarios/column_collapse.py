@@ -64,7 +64,8 @@ def run(backend: str = "neural", preset: str = "quick", out: str | Path = "out/c
     out = Path(out)
     with jax.enable_x64(True):
         sim, shapes = packing.build(cfg, backend, nets)
-        rec = _Collapse(sim, shapes, out, cfg, cfg["every"], cfg["vtk_every"], log=log)
+        rec = _Collapse(sim, shapes, out, cfg, cfg["every"], cfg["vtk_every"], log=log,
+                        extendable=("collapse",))
         rec.stage("pack", int(round(cfg["duration"] / cfg["dt"])))
         x0, top0 = surface(rec)
         h0 = rec.value("height_initial", lambda: float(top0.max()))

@@ -102,7 +102,10 @@ class Recorder:
     """Runs a Simulation in stages, sampling diagnostics every `every` steps."""
 
     def __init__(self, sim, shapes, out, config: dict, every: int, vtk_every: int = 0,
-                 checkpoint_every: int = 20, log: Callable[[str], None] = print):
+                 checkpoint_every: int = 20, log: Callable[[str], None] = print,
+                 extendable: tuple[str, ...] = ()):
+        """extendable: config keys that lengthen the last stage; a finished or interrupted run
+        resumed with larger values of them (and nothing else changed) is extended."""
         self.sim, self.shapes, self.out = sim, list(shapes), Path(out)
         self.every, self.vtk_every, self.ckpt_every, self.log = every, vtk_every, checkpoint_every, log
         self.out.mkdir(parents=True, exist_ok=True)
@@ -114,9 +117,14 @@ class Recorder:
         prog = self.out / "progress.json"
         if prog.exists():
             old = json.loads(prog.read_text())
-            if old["config"] != json.loads(json.dumps(config, default=float)):
+            new = json.loads(json.dumps(config, default=float))
+            longer = {k for k in extendable if new.get(k, 0) > old["config"].get(k, 0)}
+            if {k: v for k, v in old["config"].items() if k not in longer} != \
+                    {k: v for k, v in new.items() if k not in longer}:
                 raise ValueError(f"{self.out} holds a run with another configuration: choose "
-                                 "another --out or delete the directory")
+                                 f"another --out or delete the directory (only {list(extendable)} "
+                                 "may grow, to extend it)")
+            old["config"] = new
             self.progress = old
             self.sim.restore(self.out / "checkpoint")
             with np.load(self.out / "series.npz") as z:

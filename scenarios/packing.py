@@ -87,7 +87,8 @@ def run(backend: str = "neural", preset: str = "quick", out: str | Path = "out/p
     out = Path(out)
     with jax.enable_x64(True):
         sim, shapes = build(cfg, backend, nets)
-        rec = Recorder(sim, shapes, out, cfg, cfg["every"], cfg["vtk_every"], log=log)
+        rec = Recorder(sim, shapes, out, cfg, cfg["every"], cfg["vtk_every"], log=log,
+                       extendable=("duration",))
         rec.stage("settle", int(round(cfg["duration"] / cfg["dt"])))
         rec.frame()
         rec.checkpoint()

@@ -26,8 +26,8 @@ from .common import KT, RHO, Recorder, config, contact_summary, lattice, plot_se
 PRESETS = {
     "paper": {"n": 2150, "aspect": 2.0, "kn": 1e16, "isotropic": 0.5, "speed": 0.005, "strain": 0.3,
               "dt": 1e-5, "every": 2000, "vtk_every": 25, "gain": 2e-6, "nets": "sand"},
-    "quick": {"n": 150, "aspect": 1.0, "kn": 1e16, "isotropic": 0.2, "speed": 0.05, "strain": 0.3,
-              "dt": 1e-5, "every": 500, "vtk_every": 20, "gain": 2e-6, "nets": "sand-fast"},
+    "quick": {"n": 150, "aspect": 1.0, "kn": 1e16, "isotropic": 0.1, "speed": 0.1, "strain": 0.3,
+              "dt": 1e-5, "every": 500, "vtk_every": 20, "gain": 4e-6, "nets": "sand-fast"},
 }
 DENSITY = {"dense": 0.0, "loose": 0.5}  # friction during the isotropic compaction
 D_EQ, STRESS, MU, TOP = 0.01, 1e5, 0.3, 5
@@ -94,7 +94,8 @@ def run(backend: str = "neural", preset: str = "quick", out: str | Path = "out/t
     out = Path(out)
     with jax.enable_x64(True):
         sim, shapes = build(cfg, backend, nets)
-        rec = _Triaxial(sim, shapes, out, cfg, cfg["every"], cfg["vtk_every"], log=log)
+        rec = _Triaxial(sim, shapes, out, cfg, cfg["every"], cfg["vtk_every"], log=log,
+                        extendable=("strain",))
         rec.stage("isotropic", int(round(cfg["isotropic"] / cfg["dt"])))
         h0 = rec.value("height_isotropic", lambda: rec.series["height"][-1])
         v0 = rec.value("volume_isotropic", lambda: rec.series["volume"][-1])

@@ -1,6 +1,7 @@
 """Vertex sweep (paper Sec. 5.2, Figs. 28-29): the Cundall number of the neural and exact
 backends on one thread as the meshes get finer. Paper: 512 sand grains of d_eq 0.1 m packed in a
-1 m box, dt 1e-4 s, 200 to 5000 vertices. Each measurement is a `jaxdem bench cundall` process
+1 m box, dt 1e-4 s, 200 to 5000 vertices. Quick: 60 grains of 1 cm in a 4 cm box (about four
+layers, as the paper's 10 d wide box holds five). Each measurement is a `jaxdem bench cundall` process
 (so that the thread limit holds) on a packing made once and cached. The neural backend's cost
 does not depend on the mesh; its nets (trained at 400 vertices) get the finer mesh's direction
 table, a timing stand-in (`jaxdem.bench.retabled`)."""
@@ -14,12 +15,14 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxdem.scenes.packed import packed_grains
+
 from .common import config, save_figure, write_metrics
 
 PRESETS = {
     "paper": {"n": 512, "d_eq": 0.1, "side": 1.0, "dt": 1e-4, "vertices": [200, 500, 1000, 2000, 5000],
               "steps": {"neural": 200, "exact": 5}, "threads": 1},
-    "quick": {"n": 60, "d_eq": 0.01, "side": 0.1, "dt": 1e-5, "vertices": [200, 500],
+    "quick": {"n": 60, "d_eq": 0.01, "side": 0.04, "dt": 1e-5, "vertices": [200, 500],
               "steps": {"neural": 50, "exact": 2}, "threads": 1},
 }
 
@@ -63,6 +66,7 @@ def run(backend: str = "both", preset: str = "quick", out: str | Path = "out/ver
     backends = ["neural", "exact"] if backend == "both" else [backend]
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    packed_grains(n=cfg["n"], d_eq=cfg["d_eq"], side=cfg["side"], log=log)  # cached, on all threads
     rows = []
     for v in cfg["vertices"]:
         for b in backends:

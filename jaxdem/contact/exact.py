@@ -4,7 +4,9 @@ Pairs: manifold3d Booleans through one `jax.pure_callback` per step for all cand
 all kinds, spread over the worker processes of `jaxdem.geometry`. Candidates are the neighbour-list
 pairs that pass the bounding-sphere test; only those are computed on the host. Fields come back
 in B-in-A unit coordinates and are scaled and rotated as in the neural backend. Not
-differentiable (a custom JVP from S and G is future work).
+differentiable: S and G are the exact derivatives of the volume, but the force kn V A n also
+needs those of the area, normal and contact point, which the Booleans do not give; a derivative
+through the callback raises `NotDifferentiable` naming the differentiable backends.
 Planes: the mesh clipped by the wall in pure JAX (`clip.py`), exact to round-off, on the rows
 the engine compacts (particle-wall entries within a bounding radius).
 """
@@ -49,6 +51,29 @@ def _host(kinds: tuple[tuple[Shape, Shape, float], ...], workers: int, dtype):
     return run
 
 
+class NotDifferentiable(TypeError):
+    """A derivative was asked of exact (manifold3d) pair geometry."""
+
+
+MESSAGE = ("the exact backend's pair geometry comes from manifold3d through a host callback and "
+           "has no derivative (S and G give dV, but the force kn V A n also needs dA, dn and the "
+           "contact point's): differentiate a run with backend='neural' and fallback=None, or "
+           "with analytic spheres")
+
+
+def _host_call(host, shapes, rel, q_rel, kind, cand):
+    """The batched host call, with a JVP rule that refuses by name (not JAX's generic error)."""
+    @jax.custom_jvp
+    def call(rel, q_rel):
+        return jax.pure_callback(host, shapes, rel, q_rel, kind, cand, vmap_method="broadcast_all")
+
+    @call.defjvp
+    def _refuse(primals, tangents):
+        raise NotDifferentiable(MESSAGE)
+
+    return call(rel, q_rel)
+
+
 def pair_geometry(static, x_a: Array, q_a: Array, x_b: Array, q_b: Array, d_a: Array,
                   kind: Array, candidate: Array) -> dict[str, Array]:
     """World-frame exact fields of candidate pairs (P,); static = (kinds, workers) with kinds
@@ -59,9 +84,8 @@ def pair_geometry(static, x_a: Array, q_a: Array, x_b: Array, q_b: Array, d_a: A
     shapes = tuple(jax.ShapeDtypeStruct(p + ((3,) if n in ("point", "normal") else ()),
                                         bool if n == "flag" else c) for n in NAMES)
     flag, vol, area, point, normal = (
-        a.astype(f) if a.dtype != bool else a for a in jax.pure_callback(
-            _host(kinds, workers, c), shapes, rel, q_rel, kind, candidate,
-            vmap_method="broadcast_all"))
+        a.astype(f) if a.dtype != bool else a for a in _host_call(
+            _host(kinds, workers, c), shapes, rel, q_rel, kind, candidate))
     rot_a = quat_to_matrix(q_a)
     return {"flag": flag & candidate, "volume": vol * d_a ** 3, "area": area * d_a ** 2,
             "point": x_a + jnp.einsum("...ij,...j->...i", rot_a, point) * d_a[..., None],

@@ -13,12 +13,18 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import nnx
 
 from ..quaternions import quat_conj, quat_mul, quat_to_matrix
 from .buffer import compact
 
 Array = jax.Array
+
+
+# the pose fed to padding rows (an absent pair's slot may give p = 0, whose features are NaN:
+# harmless forward, but NaN gradients through the masked rows): B one d_eq away, unrotated
+_IDLE = np.array([1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
 
 
 def _fields(pred: dict, x_a: Array, rot_a: Array, d: Array) -> dict[str, Array]:
@@ -43,7 +49,8 @@ def pair_kind(graphdef, params, x_a: Array, q_a: Array, x_b: Array, q_b: Array, 
     dt = net.table_a[...].dtype
     _, at_c, live_c = compact(mask, caps[0])
     rel, q_rel = relative_pose(x_a[at_c], q_a[at_c], x_b[at_c], q_b[at_c], d_a[at_c])
-    feats = net.features(jnp.concatenate([rel, q_rel], -1).astype(dt))
+    pose = jnp.where(live_c[:, None], jnp.concatenate([rel, q_rel], -1), _IDLE)
+    feats = net.features(pose.astype(dt))
     contact = live_c & ((net.log_probs(feats)[..., 1] > jnp.log(0.5)) | sure[at_c])
     _, at_k, live_k = compact(contact, caps[1])
     pred = net.regress(feats[at_k])

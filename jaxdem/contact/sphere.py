@@ -12,6 +12,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from ..numerics import safe_norm
+
 Array = jax.Array
 
 
@@ -38,7 +40,7 @@ def cap(r: Array, dist: Array) -> tuple[Array, Array]:
 def sphere_pair(x1: Array, x2: Array, r1: Array, r2: Array) -> dict[str, Array]:
     """Contact fields of spheres at x1, x2 (world frame), normal from 1 to 2."""
     dx = x2 - x1
-    d = jnp.linalg.norm(dx, axis=-1)
+    d = safe_norm(dx)
     n = dx / jnp.maximum(d, 1e-300)[..., None]
     vol, area, x = lens(r1, r2, d)
     return {"flag": vol > 0, "volume": vol, "area": area, "normal": n, "point": x1 + x[..., None] * n}

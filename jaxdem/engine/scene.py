@@ -400,6 +400,46 @@ class Simulation:
         bar.close()
         return {k: np.concatenate(v) for k, v in series.items()}
 
+    def rollout(self, steps: int, remat: bool = True, margin: float = 1.25, log=print):
+        """A pure `run(model, state) -> final State` of `steps` steps for `jax.grad`, `jax.jvp`
+        and `jax.vmap` (`engine.rollout`), on this Simulation's neighbour list and buffers, sized
+        now by a forward run from the current state (grown until nothing overflows, then by
+        `margin`). final.stats["overflow"] is True where a run at other inputs outgrew them."""
+        from .rollout import check_differentiable, overflowed, rollout
+
+        check_differentiable(self.model)
+        with jax.enable_x64(self.dtype == jnp.float64):
+            fwd = jax.jit(rollout, static_argnums=(3, 4, 5))
+            for _ in range(20):
+                final, nbrs, need = fwd(self.model, self.state, self.nbrs, steps, self.caps, False)
+                if self.nbrs is not None and not self._inside(np.asarray(final.x)):
+                    ext = np.concatenate([np.asarray(self.state.x), np.asarray(final.x)])
+                    self._nbr_fn, self.nbrs = self._neighbours(ext[np.isfinite(ext).all(1)])
+                    continue
+                if bool(need["neighbours"]):
+                    self.nbrs = self.allocate_neighbours(self.state.x, self.nbrs.idx.shape[1])
+                    continue
+                over = {k: int(need[k]) for k in self.capacity if int(need[k]) > self.capacity[k]}
+                if not over:
+                    break
+                for k, n in over.items():
+                    self.capacity[k] = _bucket(int(1.5 * n))
+            else:
+                raise SimulationError("the rollout's buffers still overflow after 20 resizes")
+            self.capacity = {k: max(c, _bucket(int(margin * int(need[k]))))
+                             for k, c in self.capacity.items()}
+            if self.nbrs is not None and margin > 1:
+                slots = int(self.nbrs.idx.shape[1])
+                self.nbrs = self.allocate_neighbours(self.state.x, int((margin - 1) * slots))
+        caps, nbrs = self.caps, self.nbrs
+        log(f"rollout of {steps} steps: buffers {self.capacity}, "
+            f"{0 if nbrs is None else int(nbrs.idx.shape[1])} neighbour slots")
+
+        def run(model: Model, state: State) -> State:
+            final, _, need = rollout(model, state, nbrs, steps, caps, remat)
+            return final.replace(stats={**final.stats, "overflow": overflowed(need, caps)})
+        return run
+
     def remove_wall(self, k: int) -> None:
         """Take wall k away (e.g. the gate of a column collapse); its contacts end at once."""
         if not 0 <= k < self.model.n_walls:

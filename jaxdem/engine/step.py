@@ -18,15 +18,11 @@ import jax.numpy as jnp
 
 from ..contact import exact, neural, sphere
 from ..contact.buffer import compact
+from ..numerics import safe_norm, safe_unit
 from .model import Model, State
 from .rigid import angular_velocity, cundall_damping, free_rotation, to_body
 
 Array = jax.Array
-
-
-def _safe_unit(v: Array) -> Array:
-    n = jnp.linalg.norm(v, axis=-1, keepdims=True)
-    return jnp.where(n > 0, v / jnp.where(n > 0, n, 1.0), 0.0)
 
 
 def tangential(ft_old: Array, n: Array, v_t: Array, area: Array, fn: Array, model: Model,
@@ -34,9 +30,9 @@ def tangential(ft_old: Array, n: Array, v_t: Array, area: Array, fn: Array, mode
     """Incremental tangential spring: the stored force is turned into the current tangent plane
     (magnitude kept), incremented by -kt A v_t dt and capped at mu |F_n|."""
     proj = ft_old - jnp.sum(ft_old * n, -1, keepdims=True) * n
-    ft = _safe_unit(proj) * jnp.linalg.norm(ft_old, axis=-1, keepdims=True)
+    ft = safe_unit(proj) * safe_norm(ft_old, keepdims=True)
     ft = ft - (model.kt * area * model.dt)[..., None] * v_t
-    mag = jnp.linalg.norm(ft, axis=-1, keepdims=True)
+    mag = safe_norm(ft, keepdims=True)
     cap = (mu * fn)[..., None]
     return jnp.where(mag > cap, ft * cap / jnp.where(mag > 0, mag, 1.0), ft)
 

@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 from flax import nnx
 
+from ..numerics import safe_unit
 from .features import N_FEATURES, pair_features, plane_features
 
 ACTIVATIONS = {"relu": nnx.relu, "tanh": jnp.tanh, "silu": nnx.silu, "gelu": nnx.gelu,
@@ -93,7 +94,7 @@ class ContactNet(nnx.Module):
                "area": jnp.square(jnp.maximum(y[..., 1], 0.0)), "point": y[..., 2:5]}
         if self.kind == "pp":
             n = y[..., 5:8]
-            out["normal"] = n / jnp.maximum(jnp.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
+            out["normal"] = safe_unit(n)
         else:
             out["normal"] = feats[..., :3]  # a plane contact's normal is the plane's, exactly
         return out

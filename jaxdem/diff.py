@@ -1,0 +1,132 @@
+"""Gradients through whole runs, checked: a small scene with every kind of contact, its
+derivatives by reverse mode against central finite differences, and the memory reverse mode
+needs per step (with and without `jax.checkpoint` on the step).
+
+The scene (`gradient_scene`): one grain sliding on the floor at 0.2 m/s (friction decelerates
+it at mu g: the final x depends on mu), one grain dropped onto another that rests on the floor
+(pair and wall contacts whose duration depends on kn), undamped so that the outcome is smooth
+(local damping's sign(v) is a jump in the force whenever a velocity component changes sign).
+The outcome is the sum of the grains' final x and z; the derivatives are with respect to mu,
+kn (one friction coefficient for pairs and walls) and the initial velocities (one random direction), in float64 with float64 nets.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+D_EQ = 0.01
+KT = 3e9  # N/m^3, as the scenarios (scenarios/README.md): the paper's 1e5 never mobilises friction
+
+
+def _scene(backend: str, x, q, v, damping: float):
+    from .engine.scene import Scene
+    from .shapes import sand
+
+    sc = Scene(gravity=(0.0, 0.0, -9.81), damping=damping, mu=0.3, kt=KT)
+    sc.add_wall((0.0, 0.0, 0.0), (0.0, 0.0, 1.0))
+    if backend == "sphere":
+        sc.add_spheres(D_EQ, x, velocities=v)
+    else:
+        sc.add_particles(sand(400), D_EQ, x, q, velocities=v)
+    return sc
+
+
+def gradient_scene(backend: str = "sphere", nets=None):
+    """The Simulation of the derivative checks (float64; spheres or sand grains): grains A and
+    B first settled on the floor (damped), then, undamped, A sent sliding along x at 0.2 m/s
+    and C dropped at 0.3 m/s onto B from 0.2 mm above it."""
+    from .engine.scene import Simulation
+    from .quaternions import quat_to_matrix
+    from .shapes import sand
+
+    kw = {} if backend == "sphere" else {"backend": "neural", "nets": nets, "fallback": None}
+    verts = None if backend == "sphere" else np.asarray(sand(400).vertices) * D_EQ
+    low = 0.5 * D_EQ if verts is None else -float(verts[:, 2].min())
+    x = np.array([[0.0, 0.0, low], [0.05, 0.0, low]])
+    q = np.tile([1.0, 0.0, 0.0, 0.0], (2, 1))
+    rest = Simulation(_scene(backend, x, q, np.zeros((2, 3)), 0.7), dt=1e-5, **kw)
+    rest.run(3000, chunk=3000, log=lambda *_: None)
+    x, q = np.asarray(rest.state.x), np.asarray(rest.state.q)
+    top_b = x[1, 2] + (low if verts is None else float(np.max((verts @ quat_to_matrix(q[1]).T)[:, 2])))
+    c = np.array([x[1, 0] + 0.0005, x[1, 1] + 0.001, top_b + low + 2e-4])
+    v = np.array([[0.2, 0.0, 0.0], [0.0, 0.0, 0.0], [0.05, 0.0, -0.3]])
+    sc = _scene(backend, np.vstack([x, c]), np.vstack([q, [1.0, 0.0, 0.0, 0.0]]), v, 0.0)
+    return Simulation(sc, dt=1e-5, **kw)
+
+
+def outcome(state) -> jax.Array:
+    """The scalar the checks differentiate: sum of final x and z over the grains (m)."""
+    return jnp.sum(state.x[:, 0]) + jnp.sum(state.x[:, 2])
+
+
+def check_gradients(backend: str = "sphere", steps: int = 1000, nets=None, seed: int = 0,
+                    rel_step: float = 1e-6, log=print) -> dict:
+    """Reverse-mode derivatives of `outcome` after `steps` steps with respect to mu, kn and the
+    initial velocities (along one random direction) against central finite differences."""
+    from .engine.rollout import cast_nets
+
+    with jax.enable_x64(True):
+        sim = gradient_scene(backend, nets)
+        sim.model = cast_nets(sim.model, jnp.float64)
+        run = sim.rollout(steps, log=log)
+        model0, state0 = sim.model, sim.state
+        direction = jnp.asarray(np.random.default_rng(seed).normal(size=state0.v.shape))
+
+        def f(mu, kn, dv):
+            final = run(replace(model0, mu=mu, wall_mu=mu, kn=kn), state0.replace(v=state0.v + dv))
+            return outcome(final), final.stats["overflow"]
+
+        args = (model0.mu, model0.kn, jnp.zeros_like(state0.v))
+        t0 = time.perf_counter()
+        grad = jax.jit(jax.grad(lambda *a: f(*a)[0], argnums=(0, 1, 2)))
+        g = grad(*args)
+        seconds = time.perf_counter() - t0
+        fwd = jax.jit(f)
+        value, over = fwd(*args)
+        if bool(over):
+            raise RuntimeError("the rollout outgrew its buffers: raise margin in Simulation.rollout")
+        rows = {}
+        for name, i, h, ad in (("mu", 0, rel_step * float(model0.mu), g[0]),
+                               ("kn", 1, rel_step * float(model0.kn), g[1]),
+                               ("velocity", 2, rel_step, jnp.sum(g[2] * direction))):
+            delta = h * direction if i == 2 else h
+            hi = list(args)
+            lo = list(args)
+            hi[i], lo[i] = args[i] + delta, args[i] - delta
+            fd = (float(fwd(*hi)[0]) - float(fwd(*lo)[0])) / (2 * h)
+            rows[name] = {"grad": float(ad), "finite_difference": fd,
+                          "rel_error": abs(float(ad) - fd) / max(abs(fd), 1e-300)}
+            log(f"d outcome / d {name}: reverse mode {float(ad):.6e}, finite difference {fd:.6e}")
+    return {"backend": backend, "steps": steps, "outcome": float(value), "derivatives": rows,
+            "max_rel_error": max(r["rel_error"] for r in rows.values()),
+            "grad_seconds": seconds}
+
+
+def memory_per_step(backend: str = "sphere", steps: tuple[int, int] = (200, 400), nets=None,
+                    log=print) -> dict:
+    """Temporary memory (bytes) of the compiled reverse pass, per step, from XLA's memory
+    analysis at two run lengths: with the step checkpointed and without."""
+    from .engine.rollout import rollout
+
+    out = {}
+    with jax.enable_x64(True):
+        sim = gradient_scene(backend, nets)
+        sim.rollout(max(steps), log=log)  # sizes the buffers for the longer run
+        for remat in (True, False):
+            temp = []
+            for n in steps:
+                def loss(mu, n=n, remat=remat):
+                    final, _, _ = rollout(replace(sim.model, mu=mu), sim.state, sim.nbrs, n,
+                                          sim.caps, remat)
+                    return outcome(final)
+                compiled = jax.jit(jax.grad(loss)).lower(sim.model.mu).compile()
+                temp.append(compiled.memory_analysis().temp_size_in_bytes)
+            out["checkpointed" if remat else "plain"] = (temp[1] - temp[0]) / (steps[1] - steps[0])
+    state_bytes = sum(np.asarray(a).nbytes for a in jax.tree.leaves(sim.state))
+    return {"backend": backend, "bytes_per_step": out, "state_bytes": int(state_bytes),
+            "steps": list(steps)}
