@@ -24,7 +24,8 @@ def limit_threads(threads: int | None) -> None:
 
 
 def packed_simulation(backend: str, n: int, vertices: int, threads: int, dt: float = 1e-5,
-                      nets: str | None = None, d_eq: float = 0.01, side: float = 0.1):
+                      nets: str | None = None, d_eq: float = 0.01, side: float = 0.1,
+                      fallback: str | None = "exact"):
     """A Simulation of the cached packed state of n `vertices`-vertex sand grains of d_eq in a
     box of `side`; `nets`: a nets directory or shipped name (default: the shipped sand nets)."""
     import jax
@@ -46,7 +47,8 @@ def packed_simulation(backend: str, n: int, vertices: int, threads: int, dt: flo
             bundle = load_nets(nets or "sand")
             if vertices != 400:
                 bundle = retabled(bundle, shape)
-        return Simulation(sc, dt=dt, backend=backend, nets=bundle, workers=threads)
+        return Simulation(sc, dt=dt, backend=backend, nets=bundle, workers=threads,
+                          fallback=fallback)
 
 
 def retabled(nets, shape):
@@ -84,3 +86,31 @@ def cundall(backend: str, n: int = 2400, vertices: int = 400, steps: int = 100,
             "contacts_per_particle": float(np.mean(out["contacts_pp"])) * 2 / n,
             "wall_contacts": float(np.mean(out["contacts_pb"])),
             "capacity": sim.capacity, "neighbour_slots": int(sim.nbrs.idx.shape[1])}
+
+
+def ensemble(members: int = 16, n: int = 60, steps: int = 200, nets: str | None = "sand-fast",
+             side: float = 0.04, threads: int | None = None, repeats: int = 3,
+             fixed: bool = False) -> dict:
+    """`jaxdem bench ensemble`: a friction ensemble (mu and wall mu from 0.1 to 0.6) of the
+    cached packing of n sand grains, vmapped in one program against the members run one by
+    one; speedup = sequential / ensemble seconds (medians, compile excluded). fixed: the
+    initial neighbour pairs throughout (no rebuild checks; valid in a settled packing)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from .ensemble import ensemble as run_ensemble
+    from .ensemble import ensemble_speedup
+
+    threads = threads or len(os.sched_getaffinity(0))
+    with jax.enable_x64(True):
+        sim = packed_simulation("neural", n, 400, threads, nets=nets, side=side, fallback=None)
+        run = sim.rollout(steps, remat=False, fixed=fixed, log=lambda *_: None)
+        mus = jnp.linspace(0.1, 0.6, members)
+        m = ensemble_speedup(run, sim.model, sim.state, repeats=repeats, mu=mus, wall_mu=mus)
+        final = jax.jit(lambda: run_ensemble(run, sim.model, sim.state, mu=mus, wall_mu=mus))()
+        overflow = bool(np.any(np.asarray(final.stats["overflow"])))
+    return {**m, "n": n, "steps": steps, "nets": nets, "threads": threads, "overflow": overflow,
+            "fixed_neighbours": fixed,
+            "grain_steps_per_second_ensemble": members * n * steps / m["ensemble_seconds"],
+            "grain_steps_per_second_sequential": members * n * steps / m["sequential_seconds"]}

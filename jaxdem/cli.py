@@ -129,10 +129,12 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("b", help="run directory to compare with")
     c.add_argument("--out", required=True, help="directory for compare.md and the PNGs")
     b = sub.add_parser("bench", help="measure speed")
-    b.add_argument("what", choices=["cundall", "gradients"],
+    b.add_argument("what", choices=["cundall", "gradients", "ensemble"],
                    help="cundall: steps x particles / second on a cached dense packing of sand "
                         "grains; gradients: reverse-mode derivatives of a run against finite "
-                        "differences (max_rel_error) and reverse-mode memory per step")
+                        "differences (max_rel_error) and reverse-mode memory per step; "
+                        "ensemble: a vmapped friction ensemble against its members one by one "
+                        "(speedup)")
     b.add_argument("--backend", choices=["neural", "exact", "sphere"], default="neural",
                    help="sphere: gradients only")
     b.add_argument("--n", type=_positive("--n"), default=2400)
@@ -145,6 +147,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--d-eq", type=float, default=0.01, help="grain size (m)")
     b.add_argument("--side", type=float, default=0.1, help="box side of the packing (m)")
     b.add_argument("--dt", type=float, default=1e-5)
+    b.add_argument("--members", type=_positive("--members"), default=16, help="ensemble members")
+    b.add_argument("--fixed-neighbours", action="store_true",
+                   help="ensemble: keep the initial neighbour pairs (checked: drift < skin / 2)")
     b.add_argument("--json", action="store_true")
     return parser
 
@@ -155,6 +160,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
     limit_threads(args.threads)
     if args.what == "gradients":
         return _bench_gradients(args)
+    if args.what == "ensemble":
+        return _bench_ensemble(args)
     if args.backend == "sphere":
         raise ValueError("bench cundall measures sand grains: --backend neural or exact")
     m = cundall(args.backend, n=args.n, vertices=args.vertices, steps=args.steps or 100,
@@ -165,6 +172,22 @@ def cmd_bench(args: argparse.Namespace) -> int:
         print(f"{m['backend']}: {m['n']} grains x {m['steps']} steps in {m['seconds']:.2f} s "
               f"(compile {m['compile_seconds']:.1f} s) on {m['threads']} threads: Cundall number "
               f"{m['cundall']:.3g}; {m['contacts_per_particle']:.2f} contacts per particle")
+    return 0
+
+
+def _bench_ensemble(args: argparse.Namespace) -> int:
+    from .bench import ensemble
+
+    n = 60 if args.n == 2400 else args.n  # the default --n is the Cundall packing's
+    side = 0.04 if args.side == 0.1 else args.side
+    m = ensemble(members=args.members, n=n, steps=args.steps or 200, nets=args.nets or "sand-fast",
+                 side=side, threads=args.threads, fixed=args.fixed_neighbours)
+    if args.json:
+        print(json.dumps(m))
+    else:
+        print(f"{m['members']} members x {m['n']} grains x {m['steps']} steps: ensemble "
+              f"{m['ensemble_seconds']:.2f} s, one by one {m['sequential_seconds']:.2f} s: "
+              f"speedup {m['speedup']:.2f}")
     return 0
 
 

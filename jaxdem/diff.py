@@ -130,3 +130,36 @@ def memory_per_step(backend: str = "sphere", steps: tuple[int, int] = (200, 400)
     state_bytes = sum(np.asarray(a).nbytes for a in jax.tree.leaves(sim.state))
     return {"backend": backend, "bytes_per_step": out, "state_bytes": int(state_bytes),
             "steps": list(steps)}
+
+
+def calibrate_friction(target_mu: float = 0.45, start_mu: float = 0.2, backend: str = "sphere",
+                       steps: int = 3000, iterations: int = 8, tol: float = 1e-4, nets=None,
+                       log=print) -> dict:
+    """Recover a friction coefficient from an outcome by gradient steps through the run: the
+    sliding distance of grain A in `gradient_scene` is simulated at `target_mu` (the
+    "measurement"), then mu is fitted from `start_mu` by Gauss-Newton steps on the squared
+    misfit, each from the residual and its derivative by reverse mode through all `steps` steps.
+    Over 3000 steps (30 ms) a sphere stops sliding and rolls at 2 v0 / (7 mu g), so the
+    distance is nonlinear in mu and the fit takes several steps."""
+    with jax.enable_x64(True):
+        sim = gradient_scene(backend, nets)
+        run = sim.rollout(steps, log=log)
+        model0, state0 = sim.model, sim.state
+
+        def distance(mu):
+            final = run(replace(model0, mu=mu, wall_mu=mu), state0)
+            return final.x[0, 0] - state0.x[0, 0]
+
+        measured = float(jax.jit(distance)(jnp.asarray(target_mu)))
+        residual = jax.jit(jax.value_and_grad(lambda mu: distance(mu) - measured))
+        mu, history = jnp.asarray(start_mu), []
+        for it in range(iterations):
+            r, dr = residual(mu)
+            history.append({"mu": float(mu), "misfit_m": float(r), "slope": float(dr)})
+            log(f"iteration {it}: mu {float(mu):.5f}, misfit {float(r):.3e} m")
+            if abs(float(r)) < tol * abs(measured):
+                break
+            mu = jnp.clip(mu - r / dr, 0.0, 2.0)
+    return {"backend": backend, "steps": steps, "target_mu": target_mu, "start_mu": start_mu,
+            "measured_distance": measured, "mu": history[-1]["mu"], "history": history,
+            "rel_error": abs(history[-1]["mu"] - target_mu) / target_mu}

@@ -74,3 +74,13 @@ def test_the_exact_fallback_must_be_off_to_differentiate():
         sim = Simulation(sc, dt=1e-5, backend="neural")  # fallback="exact" by default
         with pytest.raises(ValueError, match="fallback=None"):
             sim.rollout(10)
+
+
+def test_calibration_recovers_the_friction_coefficient():
+    from jaxdem.diff import calibrate_friction
+
+    m = calibrate_friction(target_mu=0.45, start_mu=0.2, backend="sphere", steps=3000,
+                           log=lambda *_: None)
+    assert m["rel_error"] < 1e-3
+    assert 2 < len(m["history"]) <= 8  # nonlinear (the grain starts rolling), a few steps
+    assert abs(m["history"][0]["misfit_m"]) > 1e-4  # it started far off

@@ -41,29 +41,36 @@ def check_differentiable(model: Model) -> None:
 
 
 def rollout(model: Model, state: State, nbrs, steps: int, caps: tuple[int, int, int],
-            remat: bool = True) -> tuple[State, object, dict]:
+            remat: bool = True, fixed: bool = False) -> tuple[State, object, dict]:
     """(final State, neighbour list, needs) after `steps` steps. needs: the largest buffer
-    needs over the run per buffer and the neighbour list's overflow flag; a run whose needs
-    exceed `caps` (or that overflowed) dropped contacts and must be resized."""
-    f = jax.checkpoint(step, static_argnums=(3,)) if remat else step
+    needs over the run per buffer, the neighbour list's overflow flag and the largest
+    displacement from the start ("drift"); a run whose needs exceed `caps` (or that
+    overflowed) dropped contacts and must be resized. fixed: keep the initial neighbour pairs
+    (no update, no rebuild check), valid while drift stays under half the skin (`overflowed`):
+    under `jax.vmap` the update's rebuild `cond` becomes a select that rebuilds every step."""
+    f = jax.checkpoint(step, static_argnums=(3, 4)) if remat else step
     if nbrs is not None:
         state = carry_history(state, nbrs.idx, model.n)
+    x0 = state.x
 
     def body(carry, _):
         s, nb, need = carry
-        s, nb = f(model, s, nb, caps)
-        need = {k: jnp.maximum(need[k], s.stats[f"need_{k}"]) for k in NEEDS}
+        s, nb = f(model, s, nb, caps, fixed)
+        need = {k: jnp.maximum(need[k], s.stats[f"need_{k}"]) for k in NEEDS} | {
+            "drift": jnp.maximum(need["drift"], jnp.max(jnp.sum((s.x - x0) ** 2, -1)))}
         return (s, nb, need), None
 
-    zero = {k: jnp.zeros((), jnp.int32) for k in NEEDS}
+    zero = {k: jnp.zeros((), jnp.int32) for k in NEEDS} | {"drift": jnp.zeros((), x0.dtype)}
     (state, nbrs, need), _ = jax.lax.scan(body, (state, nbrs, zero), None, length=steps)
+    need["drift"] = jnp.sqrt(need["drift"])
     need["neighbours"] = jnp.asarray(False) if nbrs is None else nbrs.did_buffer_overflow
     return state, nbrs, need
 
 
-def overflowed(need: dict, caps: tuple[int, int, int]) -> jax.Array:
-    """True where a rollout outgrew its buffers or neighbour list (its result is then wrong)."""
-    over = jnp.asarray(need["neighbours"], bool)
+def overflowed(need: dict, caps: tuple[int, int, int], max_drift: float = jnp.inf) -> jax.Array:
+    """True where a rollout outgrew its buffers or neighbour list, or (fixed pairs) drifted
+    beyond `max_drift`: its result is then wrong."""
+    over = jnp.asarray(need["neighbours"], bool) | (need["drift"] > max_drift)
     for k, c in zip(NEEDS, caps):
         over = over | (need[k] > c)
     return over

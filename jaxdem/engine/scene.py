@@ -400,18 +400,21 @@ class Simulation:
         bar.close()
         return {k: np.concatenate(v) for k, v in series.items()}
 
-    def rollout(self, steps: int, remat: bool = True, margin: float = 1.25, log=print):
+    def rollout(self, steps: int, remat: bool = True, margin: float = 1.25, fixed: bool = False,
+                log=print):
         """A pure `run(model, state) -> final State` of `steps` steps for `jax.grad`, `jax.jvp`
         and `jax.vmap` (`engine.rollout`), on this Simulation's neighbour list and buffers, sized
         now by a forward run from the current state (grown until nothing overflows, then by
-        `margin`). final.stats["overflow"] is True where a run at other inputs outgrew them."""
+        `margin`). final.stats["overflow"] is True where a run at other inputs outgrew them, or,
+        with `fixed` neighbour pairs (cheaper under vmap), moved more than half the skin."""
         from .rollout import check_differentiable, overflowed, rollout
 
         check_differentiable(self.model)
         with jax.enable_x64(self.dtype == jnp.float64):
-            fwd = jax.jit(rollout, static_argnums=(3, 4, 5))
+            fwd = jax.jit(rollout, static_argnums=(3, 4, 5, 6))
             for _ in range(20):
-                final, nbrs, need = fwd(self.model, self.state, self.nbrs, steps, self.caps, False)
+                final, nbrs, need = fwd(self.model, self.state, self.nbrs, steps, self.caps, False,
+                                        fixed)
                 if self.nbrs is not None and not self._inside(np.asarray(final.x)):
                     ext = np.concatenate([np.asarray(self.state.x), np.asarray(final.x)])
                     self._nbr_fn, self.nbrs = self._neighbours(ext[np.isfinite(ext).all(1)])
@@ -432,12 +435,17 @@ class Simulation:
                 slots = int(self.nbrs.idx.shape[1])
                 self.nbrs = self.allocate_neighbours(self.state.x, int((margin - 1) * slots))
         caps, nbrs = self.caps, self.nbrs
+        drift = 0.5 * self.skin if fixed else np.inf
+        if fixed and float(need["drift"]) > drift:
+            raise SimulationError(f"fixed neighbour pairs: particles move {float(need['drift']):.3g} m "
+                                  f"in {steps} steps, more than half the skin ({drift:.3g} m): "
+                                  "use fewer steps, a larger skin, or fixed=False")
         log(f"rollout of {steps} steps: buffers {self.capacity}, "
             f"{0 if nbrs is None else int(nbrs.idx.shape[1])} neighbour slots")
 
         def run(model: Model, state: State) -> State:
-            final, _, need = rollout(model, state, nbrs, steps, caps, remat)
-            return final.replace(stats={**final.stats, "overflow": overflowed(need, caps)})
+            final, _, need = rollout(model, state, nbrs, steps, caps, remat, fixed)
+            return final.replace(stats={**final.stats, "overflow": overflowed(need, caps, drift)})
         return run
 
     def remove_wall(self, k: int) -> None:

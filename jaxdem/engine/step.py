@@ -305,8 +305,9 @@ def servo(model: Model, state: State) -> Array:
     return jnp.where(on[:, None], speed[:, None] * model.wall_normal, state.wall_v)
 
 
-def step(model: Model, state: State, nbrs, caps=(0, 0, 0)):
-    """Advance one time step; returns the new state and the updated neighbour list."""
+def step(model: Model, state: State, nbrs, caps=(0, 0, 0), fixed: bool = False):
+    """Advance one time step; returns the new state and the updated neighbour list (`fixed`:
+    the pairs as given, no update; the caller guarantees the skin covers the motion)."""
     h = model.dt
     if model.n_walls:
         state = state.replace(wall_v=servo(model, state))
@@ -316,7 +317,7 @@ def step(model: Model, state: State, nbrs, caps=(0, 0, 0)):
     x = state.x + h * v
     q, pi = free_rotation(state.q, pi, model.inertia, h)
     state = state.replace(x=x, q=q, v=v, pi=pi, wall_x=state.wall_x + h * state.wall_v)
-    if model.pp_backend is not None:
+    if model.pp_backend is not None and not fixed:
         nbrs = nbrs.update(x - model.domain_lo)
     state = evaluate(model, state, nbrs, caps)
     v = state.v + 0.5 * h * state.force / m

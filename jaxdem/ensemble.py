@@ -1,0 +1,60 @@
+"""Ensembles: many runs of one scene in one compiled program, `jax.vmap` of a rollout over
+Model fields (friction, stiffness, damping, gravity, ...), e.g. 16 friction values.
+
+Every member starts from the Simulation's state and neighbour list and evolves its own: the
+neighbour-list update and the history carry-over are vmapped, so their `lax.cond`s become
+selects and each member pays a rebuild check's both branches every step. That is the price of
+one program; `ensemble_speedup` measures whether it pays against running members one by one.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import jax
+import jax.numpy as jnp
+
+from .engine.model import Model, State
+
+
+def ensemble(run, model: Model, state: State, **fields) -> State:
+    """Final States (leading axis: member) of `run` (from `Simulation.rollout`) with the Model
+    fields given as arrays of one value per member, e.g. ensemble(run, m, s, mu=mus)."""
+    if not fields:
+        raise ValueError("give at least one Model field per member, e.g. mu=jnp.linspace(0.1, 0.6, 16)")
+    bad = [k for k in fields if not hasattr(model, k)]
+    if bad:
+        raise ValueError(f"Model has no field(s) {bad}")
+    names = list(fields)
+    values = tuple(jnp.asarray(fields[k], getattr(model, k).dtype) for k in names)
+    if len({v.shape[0] for v in values}) != 1:
+        raise ValueError("every field needs the same number of members")
+
+    def member(vals):
+        return run(replace(model, **dict(zip(names, vals))), state)
+    return jax.vmap(member)(values)
+
+
+def ensemble_speedup(run, model: Model, state: State, repeats: int = 3, **fields) -> dict:
+    """Wall seconds of the vmapped ensemble against the same members run one after another
+    (one compiled single run, called per member), medians of `repeats`; compile excluded."""
+    names = list(fields)
+    batched = jax.jit(lambda m, s: ensemble(run, m, s, **fields))
+    single = jax.jit(lambda m, s, *v: run(replace(m, **dict(zip(names, v))), s))
+    members = [tuple(jnp.asarray(fields[k][i], getattr(model, k).dtype) for k in names)
+               for i in range(len(fields[names[0]]))]
+    jax.block_until_ready(batched(model, state).x)
+    jax.block_until_ready(single(model, state, *members[0]).x)
+    t_b, t_s = [], []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(batched(model, state).x)
+        t_b.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        for vals in members:
+            jax.block_until_ready(single(model, state, *vals).x)
+        t_s.append(time.perf_counter() - t0)
+    med = lambda t: sorted(t)[len(t) // 2]  # noqa: E731
+    return {"members": len(members), "ensemble_seconds": med(t_b), "sequential_seconds": med(t_s),
+            "speedup": med(t_s) / med(t_b)}
