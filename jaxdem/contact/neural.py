@@ -41,24 +41,28 @@ def relative_pose(x_a: Array, q_a: Array, x_b: Array, q_b: Array, d_a: Array) ->
 
 
 def pair_kind(graphdef, params, x_a: Array, q_a: Array, x_b: Array, q_b: Array, d_a: Array,
-              mask: Array, sure: Array, caps: tuple[int, int]):
+              mask: Array, sure: Array, caps: tuple[int, int], confidence: float = 0.0):
     """Predicted contacts of the masked pairs (P,) of one kind as a buffer of caps[1] rows:
-    (world-frame fields, source slot of each row, live rows, candidates counted, contacts
-    counted). Pairs in `sure` are contacts whatever the classifier says (inner spheres overlap)."""
+    (world-frame fields, source slot of each row, live rows, low-confidence rows, candidates
+    counted, contacts counted). Pairs in `sure` are contacts whatever the classifier says (inner
+    spheres overlap); pairs whose verdict max(p, 1 - p) is below `confidence` are kept in the
+    buffer too and flagged, for the exact fallback to decide."""
     net = nnx.merge(graphdef, params)
     dt = net.table_a[...].dtype
     _, at_c, live_c = compact(mask, caps[0])
     rel, q_rel = relative_pose(x_a[at_c], q_a[at_c], x_b[at_c], q_b[at_c], d_a[at_c])
     pose = jnp.where(live_c[:, None], jnp.concatenate([rel, q_rel], -1), _IDLE)
     feats = net.features(pose.astype(dt))
-    contact = live_c & ((net.log_probs(feats)[..., 1] > jnp.log(0.5)) | sure[at_c])
+    log_p = net.log_probs(feats)[..., 1]
+    unsure = live_c & (jnp.abs(jnp.exp(log_p) - 0.5) < confidence - 0.5)
+    contact = live_c & ((log_p > jnp.log(0.5)) | sure[at_c] | unsure)
     _, at_k, live_k = compact(contact, caps[1])
     pred = net.regress(feats[at_k])
     src = at_c[at_k]
     out = {k: v.astype(x_a.dtype) for k, v in
            _fields(pred, x_a[src], quat_to_matrix(q_a[src]), d_a[src]).items()}
     out["flag"] = live_k & (pred["volume"] > 0)
-    return out, src, live_k, jnp.sum(mask), jnp.sum(contact)
+    return out, src, live_k, live_k & unsure[at_k], jnp.sum(mask), jnp.sum(contact)
 
 
 def plane_rows(graphdef, params, x: Array, q: Array, d: Array, wall_x: Array,
@@ -72,4 +76,5 @@ def plane_rows(graphdef, params, x: Array, q: Array, d: Array, wall_x: Array,
         net.table_a[...].dtype)))
     out = {k: v.astype(x.dtype) for k, v in _fields(pred, x, rot, d).items() if k != "normal"}
     out["flag"] = (pred["flag"] > 0.5) & (pred["volume"] > 0)
+    out["p"] = pred["flag"].astype(x.dtype)  # the classifier's probability (confidence checks)
     return out

@@ -64,6 +64,7 @@ class Model:
     pp_static: Any = None
     pb_static: Any = None  # per species: the nets' graph definition or the shape
     fallback: str | None = None  # "exact": neural contacts beyond the training range get exact geometry
+    confidence: float = 0.0  # with fallback: classifier verdicts max(p, 1 - p) below it go exact too
 
     @property
     def n(self) -> int:
@@ -106,7 +107,7 @@ def zeros_state(x: Array, q: Array, v: Array, omega_body: Array, inertia: Array,
     z = jnp.zeros((n, 3), x.dtype)
     stats = {"contacts_pp": jnp.zeros((), jnp.int32), "contacts_pb": jnp.zeros((), jnp.int32),
              "elastic": jnp.zeros((), x.dtype),
-             "out_of_range": jnp.zeros((), jnp.int32),
+             "out_of_range": jnp.zeros((), jnp.int32), "unsure": jnp.zeros((), jnp.int32),
              **{f"need_{k}": jnp.zeros((), jnp.int32) for k in ("candidates", "contacts", "walls")}}
     return State(x=x, q=q, v=v, pi=omega_body * inertia, force=z, torque=z,
                  hist_ij=jnp.full((2, 1), n, jnp.int32), hist_f=jnp.zeros((1, 3), x.dtype),

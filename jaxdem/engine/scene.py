@@ -181,12 +181,14 @@ class Simulation:
     def __init__(self, scene: Scene, dt: float, backend: str = "auto", nets=None,
                  skin: float | None = None, capacity: dict | None = None,
                  max_speed: float = 100.0, workers: int = 2, dtype=jnp.float64,
-                 fallback: str | None = "exact"):
+                 fallback: str | None = "exact", confidence: float = 0.0):
         """backend: "auto" (spheres: sphere; meshes: neural), "neural" or "exact" (meshes).
         fallback: "exact" gives neural contacts beyond the nets' training range (inner spheres
         overlapping, or a wall closer than the inner sphere) exact geometry (pairs: manifold3d
         through a callback, only in steps that have such contacts; walls: mesh clipping); None
         leaves them to the nets (counted and reported) and keeps the run differentiable.
+        confidence: with fallback="exact", contacts whose classifier verdict max(p, 1 - p) is
+        below it (e.g. 0.9: p between 0.1 and 0.9) get exact geometry too; 0 (default): off.
         capacity: initial buffer sizes {"candidates", "contacts", "walls"}; by default sized from
         the first evaluation (x 1.15) and grown, with a rerun of the chunk, when a run outgrows them."""
         if not scene.groups:
@@ -195,9 +197,12 @@ class Simulation:
         with jax.enable_x64(dtype == jnp.float64):
             if fallback not in ("exact", None):
                 raise ValueError(f"fallback must be 'exact' or None, got {fallback!r}")
+            if not 0.0 <= confidence < 1.0 or (confidence > 0 and fallback != "exact"):
+                raise ValueError(f"confidence must be in [0, 1) and needs fallback='exact' (low-"
+                                 f"confidence contacts go to the exact backend), got {confidence!r}")
             self.model, self.state = self._build(scene, float(dt), backend, nets, workers)
             if "neural" in (self.model.pp_backend, self.model.pb_backend):
-                self.model = replace(self.model, fallback=fallback)
+                self.model = replace(self.model, fallback=fallback, confidence=float(confidence))
             d = float(np.max(np.asarray(self.model.d_eq)))
             self.skin = 0.1 * d if skin is None else float(skin)
             self._nbr_fn, self.nbrs = self._neighbours()
@@ -326,7 +331,7 @@ class Simulation:
                            "potential": -jnp.sum(model.mass * (s.x @ model.gravity)),
                            "elastic": s.stats["elastic"], "contacts_pp": s.stats["contacts_pp"],
                            "contacts_pb": s.stats["contacts_pb"],
-                           "out_of_range": s.stats["out_of_range"],
+                           "out_of_range": s.stats["out_of_range"], "unsure": s.stats["unsure"],
                            **{k: v for k, v in s.stats.items() if k.startswith("need_")},
                            "max_speed": jnp.max(jnp.linalg.norm(s.v, axis=-1))}
                     return (s, nb), out
@@ -392,6 +397,11 @@ class Simulation:
                         f"{int(self.state.step) + k} lie beyond the nets' training range (inner "
                         f"spheres overlapping; first at step {first}): {how}; reduce the impact "
                         "speed or dt, or stiffen kn, to stay in range")
+                unsure = int(np.sum(out["unsure"]))
+                if unsure:
+                    log(f"{unsure} contact evaluations in steps {int(self.state.step) + 1}-"
+                        f"{int(self.state.step) + k} had a classifier verdict below confidence "
+                        f"{self.model.confidence:g}: given exact geometry (fallback)")
                 self.state, self.nbrs = state, nbrs
                 for key, val in out.items():
                     series.setdefault(key, []).append(np.asarray(val))

@@ -108,18 +108,21 @@ def _pair_rows(model: Model, state: State, i: Array, j: Array, cand: Array, caps
         src = jnp.arange(cand.shape[0])
     elif model.pp_backend == "neural":
         deep = cand & (jnp.linalg.norm(xb - xa, axis=-1) < model.r_trained[a] + model.r_trained[b])
-        parts, srcs, lives = [], [], []
+        parts, srcs, lives, unsure = [], [], [], []
+        conf = model.confidence if model.fallback == "exact" else 0.0
         for k, graphdef in enumerate(model.pp_static[1]):
-            gk, sk, lk, nc, nk = neural.pair_kind(graphdef, model.pp_params[k], xa, qa, xb, qb, da,
-                                                  cand & (kind == k), deep, caps[:2])
+            gk, sk, lk, uk, nc, nk = neural.pair_kind(graphdef, model.pp_params[k], xa, qa, xb, qb,
+                                                      da, cand & (kind == k), deep, caps[:2], conf)
             parts.append(gk)
             srcs.append(sk)
             lives.append(lk)
+            unsure.append(uk)
             need = {"candidates": jnp.maximum(need.get("candidates", 0), nc),
                     "contacts": jnp.maximum(need.get("contacts", 0), nk)}
-        g, src = _cat(parts), jnp.concatenate(srcs)
-        if model.fallback == "exact":  # beyond the training range: exact geometry, when any
-            rows = jnp.concatenate(lives) & deep[src]
+        g, src, unsure = _cat(parts), jnp.concatenate(srcs), jnp.concatenate(unsure)
+        need["unsure"] = jnp.sum(unsure)
+        if model.fallback == "exact":  # beyond the training range or unsure: exact, when any
+            rows = jnp.concatenate(lives) & (deep[src] | unsure)
             exact_g = jax.lax.cond(jnp.any(rows), lambda: exact.pair_geometry(
                 model.pp_static[2:4], xa[src], qa[src], xb[src], qb[src], da[src], kind[src], rows),
                 lambda: jax.tree.map(jnp.zeros_like, g))
@@ -156,6 +159,7 @@ def pair_forces(model: Model, state: State, idx: Array, omega: Array, caps):
     diag = {"contacts_pp": jnp.sum(live),
             "elastic": 0.5 * model.kn * jnp.sum(vol ** 2),  # potential of the volume law
             "out_of_range": jnp.sum(cand & (dist < model.r_trained[si] + model.r_trained[sj])),
+            "unsure": need.pop("unsure", jnp.zeros((), jnp.int32)),
             **{f"need_{k}": v for k, v in need.items()}}
     return force, torque, hist_f, diag
 
@@ -173,7 +177,7 @@ def _wall_rows(model: Model, state: State, caps):
     dist = jnp.sum((state.x[:, None, :] - state.wall_x[None]) * model.wall_normal[None], -1)
     near = (state.wall_on[None] > 0) & (dist < model.r_bound[:, None])
     deep = (dist < model.r_trained[:, None]).reshape(-1)
-    parts, need = [], jnp.zeros((), jnp.int32)
+    parts, need, n_unsure = [], jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32)
     for s in range(len(model.pb_static)):
         mask = (near & (model.species == s)[:, None]).reshape(-1)
         _, at, live = compact(mask, caps[2])
@@ -182,8 +186,11 @@ def _wall_rows(model: Model, state: State, caps):
         if model.pb_backend == "neural":
             graphdef, shape = model.pb_static[s]
             gs = neural.plane_rows(graphdef, model.pb_params[s], *rows)
-            if model.fallback == "exact":  # beyond the training range: clip the mesh, when any
-                ds = live & deep[at]
+            p_contact = gs.pop("p")
+            unsure = live & (jnp.abs(p_contact - 0.5) < model.confidence - 0.5)
+            n_unsure = n_unsure + jnp.sum(unsure)
+            if model.fallback == "exact":  # beyond the training range or unsure: clip the mesh
+                ds = live & (deep[at] | unsure)
                 gs = _where(ds, jax.lax.cond(jnp.any(ds), lambda: exact.plane_rows(shape, *rows),
                                              lambda: jax.tree.map(jnp.zeros_like, gs)), gs)
         elif model.pb_backend == "exact":
@@ -195,7 +202,7 @@ def _wall_rows(model: Model, state: State, caps):
         need = jnp.maximum(need, jnp.sum(mask))
     g = _cat(parts)
     g["normal"] = -model.wall_normal[g["w"]]
-    return g, {"walls": need}
+    return g, {"walls": need, "unsure": n_unsure}
 
 
 def wall_forces(model: Model, state: State, omega: Array, caps):
@@ -220,6 +227,7 @@ def wall_forces(model: Model, state: State, omega: Array, caps):
             < model.r_trained[:, None])
     diag = {"contacts_pb": jnp.sum(live), "elastic": 0.5 * model.kn * jnp.sum(vol ** 2),
             "out_of_range": jnp.sum(deep & (state.wall_on[None] > 0)),
+            "unsure": need.pop("unsure", jnp.zeros((), jnp.int32)),
             **{f"need_{k_}": v for k_, v in need.items()}}
     return force, torque, reaction, hist_w, diag
 
