@@ -1,7 +1,9 @@
 """Granular column collapse (paper Sec. 4.2, Figs. 22-24): a column packed in a box, then one
 lateral wall (x+) is removed and the grains run out along x between the remaining walls.
 Paper: a 0.1 x 0.1 x 0.2 m column of sand grains (about 2400 of d_eq 0.01 m), 5 s. Measured:
-angle of repose from a line fitted to the free surface, run-out and final height."""
+angle of repose from a line fitted to the free surface, run-out and final height. The column
+is packed in the run (`duration`) or taken from a finished packing run of the same scene
+(`--set packing=DIR`: the paper preset's column is the paper packing)."""
 
 from __future__ import annotations
 
@@ -16,10 +18,10 @@ from . import packing
 from .common import Recorder, config, contact_summary, plot_series, save_figure, write_metrics
 
 PRESETS = {
-    "paper": {"n": 2400, "side": 0.1, "duration": 1.0, "collapse": 5.0, "dt": 1e-5, "every": 1000,
-              "vtk_every": 25, "nets": "sand"},
+    "paper": {"n": 2400, "side": 0.1, "duration": 2.0, "collapse": 5.0, "dt": 1e-5, "every": 1000,
+              "vtk_every": 25, "nets": "sand", "packing": None},
     "quick": {"n": 250, "side": 0.04, "width": 0.1, "duration": 0.6, "collapse": 0.8, "dt": 2e-5,
-              "every": 500, "vtk_every": 10, "nets": "sand-fast"},
+              "every": 500, "vtk_every": 10, "nets": "sand-fast", "packing": None},
 }
 GATE = 1  # the box's wall order is x-, x+, y-, y+, floor
 
@@ -57,6 +59,21 @@ def plot_profile(rec: Recorder, fit: dict, out: Path, title: str) -> Path:
     return save_figure(fig, out, title)
 
 
+def _start_from(sim, run_dir: Path, cfg: dict) -> None:
+    """Restore the settled state of a `jaxdem run packing` directory of the same scene."""
+    import json
+
+    prog = json.loads((run_dir / "progress.json").read_text())
+    theirs = prog["config"]
+    for k in ("n", "side", "seed", "dt"):
+        if theirs.get(k) != cfg.get(k):
+            raise ValueError(f"--set packing={run_dir}: that packing has {k} = {theirs.get(k)}, this "
+                             f"column {cfg.get(k)}; pack with the same n, side, seed and dt")
+    if cfg.get("width", cfg["side"]) != theirs.get("width", theirs["side"]):
+        raise ValueError(f"--set packing={run_dir}: the box widths differ")
+    sim.restore(run_dir / "checkpoint")
+
+
 def run(backend: str = "neural", preset: str = "quick", out: str | Path = "out/column_collapse",
         nets=None, seed: int = 0, log=print, **overrides) -> dict:
     """Pack, remove the x+ wall, let the column collapse; writes the outputs, returns metrics."""
@@ -66,7 +83,9 @@ def run(backend: str = "neural", preset: str = "quick", out: str | Path = "out/c
         sim, shapes = packing.build(cfg, backend, nets)
         rec = _Collapse(sim, shapes, out, cfg, cfg["every"], cfg["vtk_every"], log=log,
                         extendable=("collapse",))
-        rec.stage("pack", int(round(cfg["duration"] / cfg["dt"])))
+        if cfg["packing"] and not rec.resumed:  # start from a finished packing run's state
+            _start_from(sim, Path(cfg["packing"]), cfg)
+        rec.stage("pack", 0 if cfg["packing"] else int(round(cfg["duration"] / cfg["dt"])))
         x0, top0 = surface(rec)
         h0 = rec.value("height_initial", lambda: float(top0.max()))
         rec.stage("collapse", int(round(cfg["collapse"] / cfg["dt"])),

@@ -1,6 +1,8 @@
 """Random packing (paper Sec. 4.1, Figs. 15-21): sand grains inserted at once on a lattice
 without overlap in a box open at the top, settling under gravity. Paper: 2400 grains of d_eq
-0.01 m (400 vertices) in a 0.1 x 0.1 m box, about 1 s."""
+0.01 m (400 vertices) in a 0.1 x 0.1 m box, about 1 s. Ours settle for 2 s: the lattice of
+non-overlapping bounding spheres is 0.63 m tall, and at 1 s the measured mean speed was still
+0.06 m/s (1e-4 m/s at 1.8 s)."""
 
 from __future__ import annotations
 
@@ -16,7 +18,7 @@ from .common import KT, Recorder, config, contact_summary, lattice, plot_force_d
     plot_series, presize, random_orientations, scenario_nets, write_metrics
 
 PRESETS = {
-    "paper": {"n": 2400, "side": 0.1, "duration": 1.0, "dt": 1e-5, "every": 1000, "vtk_every": 10,
+    "paper": {"n": 2400, "side": 0.1, "duration": 2.0, "dt": 1e-5, "every": 1000, "vtk_every": 10,
               "nets": "sand"},
     "quick": {"n": 200, "side": 0.06, "duration": 0.7, "dt": 2e-5, "every": 500, "vtk_every": 10,
               "nets": "sand-fast"},

@@ -550,10 +550,22 @@ class Simulation:
             raise ValueError(f"{path} holds {meta['n']} particles, this scene {self.model.n}: "
                              "restore into a Simulation of the same scene")
         with jax.enable_x64(self.dtype == jnp.float64):
-            k = meta["history_slots"]  # the pair springs of the saved neighbour slots
-            target = self.state.replace(hist_ij=jnp.zeros((2, k), jnp.int32),
-                                        hist_f=jnp.zeros((k, 3), self.state.hist_f.dtype))
-            self.state = ocp.StandardCheckpointer().restore(path / "state", target)
+            # restored as saved (a dict), then checked against this State field by field:
+            # diagnostics added to the State since the save start at zero
+            raw = ocp.StandardCheckpointer().restore(path / "state")
+            fields = {}
+            for name in ("x", "q", "v", "pi", "force", "torque", "hist_w", "wall_x", "wall_v",
+                         "wall_force", "wall_on", "t", "step"):
+                old, new = getattr(self.state, name), raw[name]
+                if old.shape != new.shape:
+                    raise ValueError(f"{path}: saved {name} has shape {new.shape}, this scene "
+                                     f"{old.shape}: restore into a Simulation of the same scene")
+                fields[name] = jnp.asarray(new, old.dtype)
+            stats = {k: jnp.asarray(raw["stats"].get(k, jnp.zeros_like(v)), v.dtype)
+                     for k, v in self.state.stats.items()}
+            self.state = self.state.replace(  # pair springs of the saved neighbour slots
+                hist_ij=jnp.asarray(raw["hist_ij"], jnp.int32),
+                hist_f=jnp.asarray(raw["hist_f"], self.state.hist_f.dtype), stats=stats, **fields)
             self.capacity = dict(meta["capacity"])
             if self.nbrs is not None:
                 base = int(self.allocate_neighbours(self.state.x, 0).idx.shape[1])
