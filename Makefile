@@ -22,7 +22,7 @@ demo: $(STAMP)
 	$(VENV)/bin/jaxdem run packing --backend neural --preset quick --out out/demo/packing
 
 test: $(STAMP)
-	$(PY) -m pytest -q tests
+	$(PY) -m pytest -q --durations=25 tests
 
 bench: $(STAMP)
 	$(PY) benchmarks/geometry.py --out docs/BENCHMARKS.md

@@ -108,3 +108,14 @@ def test_a_finished_run_resumes_without_rerunning(runs, capsys):
     again = json.loads((d / "metrics.json").read_text())
     assert again["porosity"] == pytest.approx(m["porosity"], rel=1e-9)
     assert again["steps"] == m["steps"]
+
+
+def test_a_finished_run_extends_its_last_stage(runs, capsys):
+    d, m = runs["packing"]  # last: the run is longer afterwards
+    assert main(["run", "packing", "--preset", "quick", "--set", "duration=0.72", "--out", str(d)]) == 0
+    longer = json.loads((d / "metrics.json").read_text())
+    assert longer["steps"] == m["steps"] + 1000 and longer["duration"] == 0.72
+    t = np.load(d / "series.npz")["t"]
+    assert t[-1] == pytest.approx(0.72) and np.all(np.diff(t) > 0)
+    assert main(["run", "packing", "--preset", "quick", "--set", "side=0.07", "--out", str(d)]) == 2
+    assert "may grow" in capsys.readouterr().err
