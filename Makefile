@@ -6,6 +6,10 @@ STAMP  := $(VENV)/.installed
 
 .PHONY: demo test bench nets clean
 
+# The long-running test modules run in a second process: one pytest process that compiles
+# hundreds of XLA programs over 25 minutes once died in XLA's CPU compiler (segfault, 2026-12-14).
+HEAVY := tests/test_scenarios.py tests/test_gradients.py tests/test_ensemble.py
+
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV) || python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
@@ -22,7 +26,8 @@ demo: $(STAMP)
 	$(VENV)/bin/jaxdem run packing --backend neural --preset quick --out out/demo/packing
 
 test: $(STAMP)
-	$(PY) -m pytest -q --durations=25 tests
+	$(PY) -m pytest -q --durations=15 tests $(foreach f,$(HEAVY),--ignore=$(f))
+	$(PY) -m pytest -q --durations=10 $(HEAVY)
 
 bench: $(STAMP)
 	$(PY) benchmarks/geometry.py --out docs/BENCHMARKS.md
