@@ -114,3 +114,60 @@ def ensemble(members: int = 16, n: int = 60, steps: int = 200, nets: str | None 
             "fixed_neighbours": fixed,
             "grain_steps_per_second_ensemble": members * n * steps / m["ensemble_seconds"],
             "grain_steps_per_second_sequential": members * n * steps / m["sequential_seconds"]}
+
+
+def collision_scene(contact: str, side: int = 3, speed: float = 0.2, seed: int = 0,
+                    nets: str | None = None, d_eq: float = 0.01, dt: float = 1e-5):
+    """An undamped, frictionless, weightless cluster of side^3 sand grains on a lattice of
+    spacing 1.5 d_eq (apart), randomly oriented, thrown at its centre at `speed` (plus 25 % random): the
+    grains collide many times, in pairs and several at once, and fly apart. contact: 'regressor'
+    (default nets sand-fast) or 'potential' (sand-potential)."""
+    import jax
+    import numpy as np
+
+    from .engine.scene import Scene, Simulation
+    from .nets import load_nets
+    from .rotations import random_quaternions
+    from .shapes import sand
+
+    if contact not in ("regressor", "potential"):
+        raise ValueError(f"contact must be 'regressor' or 'potential', got {contact!r}")
+    bundle = load_nets(nets or ("sand-potential" if contact == "potential" else "sand-fast"))
+    if bundle.contact != contact:
+        raise ValueError(f"nets {nets} hold a {bundle.contact} pp model, not a {contact}")
+    rng = np.random.default_rng(seed)
+    g = (np.arange(side) - 0.5 * (side - 1)) * 1.5 * d_eq
+    x = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    r = np.linalg.norm(x, axis=1, keepdims=True)
+    v = -speed * x / np.where(r > 0, r, 1.0) + 0.25 * speed * rng.standard_normal(x.shape)
+    q = np.asarray(random_quaternions(rng, len(x)))
+    with jax.enable_x64(True):
+        sc = Scene(gravity=(0.0, 0.0, 0.0), damping=0.0, mu=0.0, kt=0.0)
+        sc.add_particles(sand(400), d_eq, x, q, velocities=v)
+        return Simulation(sc, dt=dt, backend="neural", nets=bundle, fallback=None)
+
+
+def energy(contact: str, side: int = 3, steps: int = 6000, speed: float = 0.2, seed: int = 0,
+           nets: str | None = None, dt: float = 1e-5) -> dict:
+    """`jaxdem bench energy`: total energy (kinetic + the volume law's elastic 1/2 k_n V^2) of
+    `collision_scene` over `steps`; energy_drift = |E_end - E_0| / E_0 (the grains apart again at
+    the end), max_deviation the largest |E - E_0| / E_0 on the way, and the speed."""
+    import jax
+    import numpy as np
+
+    with jax.enable_x64(True):
+        sim = collision_scene(contact, side, speed, seed, nets, dt=dt)
+        sim.compile(1000)
+        t0 = time.perf_counter()
+        out = sim.run(steps, chunk=1000, log=lambda *_: None)
+        jax.block_until_ready(sim.state.x)
+        seconds = time.perf_counter() - t0
+    e = np.asarray(out["kinetic"]) + np.asarray(out["elastic"])
+    e0 = float(e[0])  # the grains start apart: all kinetic
+    contacts = np.asarray(out["contacts_pp"])
+    return {"contact": contact, "n": side ** 3, "steps": steps, "dt": dt, "speed": speed,
+            "energy_drift": float(abs(e[-1] - e0) / e0),
+            "max_deviation": float(np.max(np.abs(e - e0)) / e0),
+            "contacts_final": int(contacts[-1]), "max_contacts": int(contacts.max()),
+            "contact_steps": int(contacts.sum()), "seconds": seconds,
+            "ms_per_step": 1e3 * seconds / steps}

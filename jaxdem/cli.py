@@ -100,6 +100,11 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--activation", choices=["relu", "tanh", "silu", "gelu", "softplus"], default="silu")
     t.add_argument("--huber-delta", type=float, default=None,
                    help="regressor loss: Huber with this delta (normalised units) instead of MSE")
+    t.add_argument("--net", choices=["regressor", "potential"], default="regressor",
+                   help="pp: classifier + regressor (the paper's), or an energy-conserving "
+                        "potential net (--reg-* sizes it; a Sobolev loss on V, S and G)")
+    t.add_argument("--grad-weight", type=float, default=1.0,
+                   help="--net potential: weight of the S and G terms against the value term")
     t.add_argument("--quiet", action="store_true")
 
     e = sub.add_parser("evaluate", help="accuracy and MAE of nets on datasets")
@@ -129,12 +134,15 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("b", help="run directory to compare with")
     c.add_argument("--out", required=True, help="directory for compare.md and the PNGs")
     b = sub.add_parser("bench", help="measure speed")
-    b.add_argument("what", choices=["cundall", "gradients", "ensemble"],
+    b.add_argument("what", choices=["cundall", "gradients", "ensemble", "energy"],
                    help="cundall: steps x particles / second on a cached dense packing of sand "
                         "grains; gradients: reverse-mode derivatives of a run against finite "
                         "differences (max_rel_error) and reverse-mode memory per step; "
                         "ensemble: a vmapped friction ensemble against its members one by one "
-                        "(speedup)")
+                        "(speedup); energy: total energy of an undamped, frictionless "
+                        "many-grain collision (energy_drift)")
+    b.add_argument("--contact", choices=["regressor", "potential"], default="regressor",
+                   help="energy: the pp model (default nets sand-fast or sand-potential)")
     b.add_argument("--backend", choices=["neural", "exact", "sphere"], default="neural",
                    help="sphere: gradients only")
     b.add_argument("--n", type=_positive("--n"), default=2400)
@@ -162,6 +170,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
         return _bench_gradients(args)
     if args.what == "ensemble":
         return _bench_ensemble(args)
+    if args.what == "energy":
+        return _bench_energy(args)
     if args.backend == "sphere":
         raise ValueError("bench cundall measures sand grains: --backend neural or exact")
     m = cundall(args.backend, n=args.n, vertices=args.vertices, steps=args.steps or 100,
@@ -188,6 +198,19 @@ def _bench_ensemble(args: argparse.Namespace) -> int:
         print(f"{m['members']} members x {m['n']} grains x {m['steps']} steps: ensemble "
               f"{m['ensemble_seconds']:.2f} s, one by one {m['sequential_seconds']:.2f} s: "
               f"speedup {m['speedup']:.2f}")
+    return 0
+
+
+def _bench_energy(args: argparse.Namespace) -> int:
+    from .bench import energy
+
+    m = energy(args.contact, steps=args.steps or 6000, nets=args.nets, dt=args.dt)
+    if args.json:
+        print(json.dumps(m))
+    else:
+        print(f"{m['contact']}: {m['n']} grains, {m['steps']} steps, up to {m['max_contacts']} "
+              f"contacts at once: energy drift {m['energy_drift']:.2e} (largest deviation "
+              f"{m['max_deviation']:.2e}), {m['ms_per_step']:.2f} ms/step")
     return 0
 
 
@@ -226,6 +249,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise ValueError(f"{out} holds nets for shapes {bundle.pair_key()}, the data is for "
                          f"{ds.pair_key()}: choose another --out")
     reg_w = args.reg_width or (128 if args.kind == "pp" else 64)
+    if args.net == "potential":
+        return _train_potential(args, ds, out, bundle, reg_w)
     cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
                       patience=args.patience, seed=args.seed, huber_delta=args.huber_delta,
                       cls=NetConfig(args.cls_width, args.cls_depth, args.activation),
@@ -249,6 +274,28 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train_potential(args: argparse.Namespace, ds, out, bundle, width: int) -> int:
+    from .nets import ContactNets, NetConfig
+    from .nets.potential import PotentialConfig, train_potential
+
+    if args.kind != "pp":
+        raise ValueError("--net potential is a particle-particle model: use --kind pp")
+    cfg = PotentialConfig(net=NetConfig(width, args.reg_depth, args.activation), epochs=args.epochs,
+                          batch_size=args.batch_size, lr=args.lr, patience=args.patience,
+                          seed=args.seed, grad_weight=args.grad_weight)
+    net, info = train_potential(ds, cfg, ckpt=out / "train_pp", progress=not args.quiet)
+    nets, meta = (dict(bundle.nets), dict(bundle.meta)) if bundle else ({}, {})
+    nets["pp"] = net
+    history = info.pop("history")
+    meta.setdefault("training", {})["pp"] = info
+    meta["shape"] = ds.meta["shape"]
+    ContactNets(ds.shape, nets, meta, ds.shape_b, ds.scale_b).save(out)
+    (out / "epochs_pp.json").write_text(json.dumps(history, indent=1))
+    print(f"pp potential net -> {out}: {info['epochs_run']} epochs, best held-out loss "
+          f"{info['best_val_loss']:.5f}, last epoch {history[-1]['seconds']:.2f} s")
+    return 0
+
+
 def cmd_evaluate(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -265,6 +312,11 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             raise ValueError(f"{d} was made for shapes {ds.pair_key()}, the nets for "
                              f"{nets.pair_key()}: evaluate on data of the same shapes")
         net = nets._net(ds.kind)
+        if getattr(net, "potential", None) is not None:  # a potential net: no regressor plots
+            from .nets.potential import evaluate_potential
+
+            report[ds.kind] = evaluate_potential(net, ds)
+            continue
         report[ds.kind] = evaluate(net, ds)
         if args.plots:
             report[ds.kind]["plot"] = str(plot_predictions(net, ds, Path(args.plots) / f"{ds.kind}.png"))

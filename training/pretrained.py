@@ -42,7 +42,15 @@ VARIANTS = {"sand-fast": ("sand", {
            "--huber-delta", "0.1"],
     "pb": ["--epochs", "40", "--batch-size", "512", "--lr", "3e-3", "--patience", "10",
            "--cls-width", "16", "--cls-depth", "3", "--reg-width", "32", "--reg-depth", "3",
-           "--huber-delta", "0.1"]})}
+           "--huber-delta", "0.1"]}),
+    # the energy-conserving potential net (jaxdem/nets/potential.py) at sand-fast's regressor
+    # size, with sand-fast's wall nets (walls keep the regressor)
+    "sand-potential": ("sand", {
+        "pp": ["--net", "potential", "--epochs", "40", "--batch-size", "512", "--lr", "3e-3",
+               "--patience", "8", "--reg-width", "64", "--reg-depth", "3", "--activation", "silu"],
+        "pb": ["--epochs", "40", "--batch-size", "512", "--lr", "3e-3", "--patience", "10",
+               "--cls-width", "16", "--cls-depth", "3", "--reg-width", "32", "--reg-depth", "3",
+               "--huber-delta", "0.1"]})}
 GUIDE = ["--epochs", "12", "--batch-size", "512", "--lr", "2e-3", "--cls-width", "128",
          "--reg-width", "64"]
 

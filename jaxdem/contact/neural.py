@@ -78,3 +78,24 @@ def plane_rows(graphdef, params, x: Array, q: Array, d: Array, wall_x: Array,
     out["flag"] = (pred["flag"] > 0.5) & (pred["volume"] > 0)
     out["p"] = pred["flag"].astype(x.dtype)  # the classifier's probability (confidence checks)
     return out
+
+
+def pair_potential(graphdef, params, x_a: Array, q_a: Array, x_b: Array, q_b: Array, d_a: Array,
+                   mask: Array, cap: int):
+    """Contacts of the masked pairs (P,) of one kind from a potential net (nets/potential.py),
+    as a buffer of `cap` candidate rows: (world-frame fields with the twist vector T, whose
+    couple -k_n V T on B completes the potential's exact moment; source slot of each row; live
+    rows; candidates counted; contacts counted). Every candidate is evaluated (no classifier):
+    s < 0 is no contact."""
+    net = nnx.merge(graphdef, params)
+    _, at, live = compact(mask, cap)
+    rel, q_rel = relative_pose(x_a[at], q_a[at], x_b[at], q_b[at], d_a[at])
+    pose = jnp.where(live[:, None], jnp.concatenate([rel, q_rel], -1), _IDLE)
+    f = net.fields(pose.astype(net.table_a[...].dtype))
+    f = {k: v.astype(x_a.dtype) for k, v in f.items()}
+    rot, d = quat_to_matrix(q_a[at]), d_a[at]
+    out = _fields(f, x_a[at], rot, d)
+    out["twist"] = jnp.einsum("...ij,...j->...i", rot, f["twist"]) * (d ** 3)[:, None]
+    contact = live & (f["s"] > 0)
+    out["flag"] = contact
+    return out, at, live, jnp.sum(mask), jnp.sum(contact)

@@ -60,7 +60,8 @@ class Model:
     pp_backend: str | None = None  # "sphere" | "neural" | "exact" | None
     pb_backend: str | None = None
     # hashable constants: exact (kind table [a][b], per-kind (shape A, shape B, d_B/d_A), workers);
-    # neural (table, per-kind graphdefs, the fallback's kinds, workers, per-kind reversed flags)
+    # neural (table, per-kind graphdefs, the fallback's kinds, workers, per-kind reversed flags,
+    # per-kind potential-net flags)
     pp_static: Any = None
     pb_static: Any = None  # per species: the nets' graph definition or the shape
     fallback: str | None = None  # "exact": neural contacts beyond the training range get exact geometry

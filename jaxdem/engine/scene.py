@@ -648,7 +648,11 @@ def _backend_constants(species: list, pp: str | None, pb: str | None, nets, work
             oriented = [(b, a) if rev else (a, b) for (a, b), rev in zip(kinds, flips)]
             exact_kinds = tuple((species[a][0], species[b][0], species[b][1] / species[a][1])
                                 for a, b in oriented)  # the fallback's, oriented as the nets
-            pp_static = (table, tuple(g for g, _ in split), exact_kinds, int(workers), flips)
+            from ..nets.potential import PotentialNet
+
+            potential = tuple(isinstance(x.nets["pp"], PotentialNet) for x, _ in found)
+            pp_static = (table, tuple(g for g, _ in split), exact_kinds, int(workers), flips,
+                         potential)
             pp_params = tuple(p for _, p in split)
         if pb == "neural":
             split = [nnx.split(_shape_nets(shape, nets).nets["pb"]) for shape, _ in species]

@@ -5,7 +5,8 @@ Order (kick-drift-kick, DESIGN §3 and §5):
      (symplectic splitting); walls move with their prescribed velocity;
   2. neighbour-list update (jax-md, ordered pairs i < j: each unordered pair once);
   3. contact geometry of candidates that pass the bounding-sphere test (backend per kind), then
-     the contact law: normal F = kn V A n at the contact point; tangential spring with history
+     the contact law: normal F = kn V A n on the line of action (meshes: at its foot nearest the
+     centroids' size-weighted midpoint, walls: where it meets the wall); tangential spring with history
      stored per neighbour slot and carried by pair over rebuilds, rotated into the current tangent
      plane, Coulomb cap; equal and opposite on the pair; local (Cundall) damping per particle;
   4. second half kick.
@@ -110,9 +111,17 @@ def _pair_rows(model: Model, state: State, i: Array, j: Array, cand: Array, caps
         deep = cand & (jnp.linalg.norm(xb - xa, axis=-1) < model.r_trained[a] + model.r_trained[b])
         parts, srcs, lives, unsure = [], [], [], []
         conf = model.confidence if model.fallback == "exact" else 0.0
+        potential = model.pp_static[5]
         for k, graphdef in enumerate(model.pp_static[1]):
-            gk, sk, lk, uk, nc, nk = neural.pair_kind(graphdef, model.pp_params[k], xa, qa, xb, qb,
-                                                      da, cand & (kind == k), deep, caps[:2], conf)
+            if potential[k]:
+                gk, sk, lk, nc, nk = neural.pair_potential(graphdef, model.pp_params[k], xa, qa, xb,
+                                                           qb, da, cand & (kind == k), caps[0])
+                uk = jnp.zeros_like(lk)
+            else:
+                gk, sk, lk, uk, nc, nk = neural.pair_kind(graphdef, model.pp_params[k], xa, qa, xb,
+                                                          qb, da, cand & (kind == k), deep, caps[:2], conf)
+                if any(potential):
+                    gk["twist"] = jnp.zeros_like(gk["point"])
             parts.append(gk)
             srcs.append(sk)
             lives.append(lk)
@@ -127,11 +136,30 @@ def _pair_rows(model: Model, state: State, i: Array, j: Array, cand: Array, caps
                 model.pp_static[2:4], xa[src], qa[src], xb[src], qb[src], da[src], kind[src], rows),
                 lambda: jax.tree.map(jnp.zeros_like, g))
             g = _where(rows, exact_g, g)
+            if "twist" in g:  # exact rows carry their moment on the line of action
+                g["twist"] = jnp.where(rows[:, None], 0.0, g["twist"])
     else:
         raise ValueError(f"unknown particle-particle backend {model.pp_backend!r}")
     g["normal"] = jnp.where(swap[src][:, None], -g["normal"], g["normal"])
+    if "twist" in g:  # a vector of B's: seen from j it flips with the roles, as the normal
+        g["twist"] = jnp.where(swap[src][:, None], -g["twist"], g["twist"])
     g.update(i=i[src], j=j[src], src=src)
     return g, need
+
+
+def contact_point(point: Array, normal: Array, xi: Array, xj: Array, di: Array, dj: Array) -> Array:
+    """The point of a mesh contact's line of action where forces act: the foot nearest the
+    size-weighted midpoint of the centroids x_i + d_i / (d_i + d_j) (x_j - x_i). The backends
+    give the foot nearest a centroid (S x G / |S|^2), which for round grains is that centroid
+    itself and would give friction no lever arm there; moving along the normal leaves the
+    normal force's moment unchanged."""
+    mid = xi + (di / (di + dj))[..., None] * (xj - xi)
+    return point + jnp.sum((mid - point) * normal, -1, keepdims=True) * normal
+
+
+def wall_point(point: Array, wall_x: Array, wall_n: Array) -> Array:
+    """A mesh-wall contact's line of action (along the wall normal) met with the wall plane."""
+    return point - jnp.sum((point - wall_x) * wall_n, -1, keepdims=True) * wall_n
 
 
 def pair_forces(model: Model, state: State, idx: Array, omega: Array, caps):
@@ -144,8 +172,11 @@ def pair_forces(model: Model, state: State, idx: Array, omega: Array, caps):
     cand = valid & (dist < model.r_bound[si] + model.r_bound[sj])
     g, need = _pair_rows(model, state, si, sj, cand, caps)
     i, j, live, src = g["i"], g["j"], g["flag"], g["src"]
+    twist = g.get("twist")
     g = _live(g, live)  # rows without a contact (padding, self slots) may hold NaN
     vol, area, nrm, c = g["volume"], g["area"], g["normal"], g["point"]
+    if model.pp_backend != "sphere":
+        c = contact_point(c, nrm, state.x[i], state.x[j], model.d_eq[i], model.d_eq[j])
     fn = model.kn * vol * area
     ri, rj = c - state.x[i], c - state.x[j]
     v_rel = (state.v[j] + jnp.cross(omega[j], rj)) - (state.v[i] + jnp.cross(omega[i], ri))
@@ -155,6 +186,9 @@ def pair_forces(model: Model, state: State, idx: Array, omega: Array, caps):
     f = fn[:, None] * nrm + ft  # on j
     force = jnp.zeros((n, 3), f.dtype).at[j].add(f).at[i].add(-f)
     torque = jnp.zeros((n, 3), f.dtype).at[j].add(jnp.cross(rj, f)).at[i].add(jnp.cross(ri, -f))
+    if twist is not None:  # potential nets: the moment's twist about the normal, a couple
+        couple = jnp.where(live[:, None], -model.kn * vol[:, None] * twist, 0.0)
+        torque = torque.at[j].add(couple).at[i].add(-couple)
     hist_f = jnp.zeros_like(state.hist_f).at[jnp.where(live, src, idx.shape[1])].set(ft, mode="drop")
     diag = {"contacts_pp": jnp.sum(live),
             "elastic": 0.5 * model.kn * jnp.sum(vol ** 2),  # potential of the volume law
@@ -213,7 +247,10 @@ def wall_forces(model: Model, state: State, omega: Array, caps):
     g = _live(g, live)
     vol, area, nrm = g["volume"], g["area"], g["normal"]  # normal: particle -> wall
     fn = model.kn * vol * area
-    r = g["point"] - state.x[p]
+    point = g["point"]
+    if model.pb_backend != "sphere":
+        point = wall_point(point, state.wall_x[k], model.wall_normal[k])
+    r = point - state.x[p]
     v_rel = state.v[p] + jnp.cross(omega[p], r) - state.wall_v[k]
     v_t = v_rel - jnp.sum(v_rel * nrm, -1, keepdims=True) * nrm
     ft = jnp.where(live[:, None], tangential(state.hist_w[p, k], nrm, v_t, area, fn, model,
@@ -278,6 +315,9 @@ def contact_rows(model: Model, state: State, nbrs, caps) -> dict[str, dict[str, 
         g, _ = _pair_rows(model, state, si, sj, cand, caps)
         live = g["flag"]
         geo = _live(g, live)
+        if model.pp_backend != "sphere":
+            geo["point"] = contact_point(geo["point"], geo["normal"], state.x[g["i"]],
+                                         state.x[g["j"]], model.d_eq[g["i"]], model.d_eq[g["j"]])
         out["pp"] = {"i": g["i"], "j": g["j"], "live": live, "point": geo["point"],
                      "normal": geo["normal"], "fn": model.kn * geo["volume"] * geo["area"],
                      "ft": jnp.where(live[:, None], state.hist_f[g["src"]], 0.0)}
@@ -285,6 +325,8 @@ def contact_rows(model: Model, state: State, nbrs, caps) -> dict[str, dict[str, 
         g, _ = _wall_rows(model, state, caps)
         live = g["flag"]
         geo = _live(g, live)
+        if model.pb_backend != "sphere":
+            geo["point"] = wall_point(geo["point"], state.wall_x[g["w"]], model.wall_normal[g["w"]])
         out["pb"] = {"p": g["p"], "w": g["w"], "live": live, "point": geo["point"],
                      "normal": geo["normal"], "fn": model.kn * geo["volume"] * geo["area"],
                      "ft": jnp.where(live[:, None], state.hist_w[g["p"], g["w"]], 0.0)}

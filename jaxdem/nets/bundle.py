@@ -24,6 +24,7 @@ from flax import nnx
 
 from ..shapes import Shape
 from .model import ContactNet, NetConfig
+from .potential import PotentialNet
 
 FORMAT = "jaxdem-contact-nets/2"  # /2: features use the meshes stored in the nets
 
@@ -35,7 +36,7 @@ class ContactNets:
     `predict_pair` / `predict_plane` are pure JAX (jit- and vmap-able)."""
 
     shape: Shape
-    nets: dict[str, ContactNet]
+    nets: dict[str, ContactNet | PotentialNet]
     meta: dict[str, Any] = field(default_factory=dict)
     shape_b: Shape | None = None
     scale_b: float = 1.0
@@ -43,6 +44,11 @@ class ContactNets:
     @property
     def shape_hash(self) -> str:
         return self.shape.hash
+
+    @property
+    def contact(self) -> str:
+        """'potential' when the pp model is an energy-conserving potential net, else 'regressor'."""
+        return "potential" if isinstance(self.nets.get("pp"), PotentialNet) else "regressor"
 
     @property
     def is_pair(self) -> bool:
@@ -67,7 +73,13 @@ class ContactNets:
     def predict_pair(self, rel_pos: jax.Array, rel_quat: jax.Array) -> dict[str, jax.Array]:
         """B's pose in A's unit frame -> flag probability, volume, area, point, normal."""
         net = self._net("pp")
-        return net.predict(net.features(jnp.concatenate([rel_pos, rel_quat], axis=-1)))
+        pose = jnp.concatenate([rel_pos, rel_quat], axis=-1)
+        if isinstance(net, PotentialNet):
+            f = net.fields(pose.reshape(-1, 7))
+            out = {k: f[k].reshape(pose.shape[:-1] + f[k].shape[1:])
+                   for k in ("volume", "area", "point", "normal")}
+            return {"flag": (f["s"] > 0).reshape(pose.shape[:-1]).astype(pose.dtype), **out}
+        return net.predict(net.features(pose))
 
     def predict_plane(self, normal: jax.Array, distance: jax.Array) -> dict[str, jax.Array]:
         """Plane {x . n >= d} in the particle's unit frame -> the same fields."""
@@ -114,8 +126,7 @@ class ContactNets:
         meta = {**self.meta, "format": FORMAT, "shape_hash": self.shape_hash,
                 "shape_b_hash": None if self.shape_b is None else self.shape_b.hash,
                 "scale_b": float(self.scale_b),
-                "kinds": {k: {"cls": _cfg(n.classifier), "reg": _cfg(n.regressor),
-                              "table_shape": list(n.table_a[...].shape),
+                "kinds": {k: {**_cfgs(n), "table_shape": list(n.table_a[...].shape),
                               "table_b": n.table_b is not None}
                           for k, n in self.nets.items()}}
         tmp = path / ".meta.json.tmp"
@@ -140,10 +151,14 @@ class ContactNets:
         io = ocp.StandardCheckpointer()
         nets = {}
         for kind, cfg in meta["kinds"].items():
-            c, r = NetConfig(**cfg["cls"]), NetConfig(**cfg["reg"])
             blank = np.zeros(cfg["table_shape"], np.float32)  # values come from the checkpoint
             blank_b = blank if cfg.get("table_b") else None
-            abstract = nnx.eval_shape(lambda: ContactNet(kind, c, r, nnx.Rngs(0), blank, blank_b))
+            if cfg.get("net") == "potential":
+                p = NetConfig(**cfg["potential"])
+                abstract = nnx.eval_shape(lambda: PotentialNet(p, nnx.Rngs(0), blank, blank_b))
+            else:
+                c, r = NetConfig(**cfg["cls"]), NetConfig(**cfg["reg"])
+                abstract = nnx.eval_shape(lambda: ContactNet(kind, c, r, nnx.Rngs(0), blank, blank_b))
             gdef, state = nnx.split(abstract)
             nets[kind] = nnx.merge(gdef, io.restore(path / kind, state))
         out = cls(stored, nets, meta, stored_b, float(meta.get("scale_b", 1.0)))
@@ -201,6 +216,13 @@ def load_nets(spec: str | Path) -> ContactNets:
         return pretrained(str(spec))
     raise ValueError(f"{spec} is neither a nets directory nor shipped nets "
                      f"({', '.join(available_pretrained()) or 'none installed'})")
+
+
+def _cfgs(net) -> dict:
+    """Architecture entries of one kind's net in meta.json."""
+    if isinstance(net, PotentialNet):
+        return {"net": "potential", "potential": _cfg(net.potential)}
+    return {"net": "regressor", "cls": _cfg(net.classifier), "reg": _cfg(net.regressor)}
 
 
 def _cfg(mlp) -> dict:
