@@ -188,23 +188,20 @@ def test_neural_grain_resting_on_a_plane_carries_its_weight(settled_grain):
     np.testing.assert_allclose(-float(s.wall_force[0, 2]), m * 9.81, rtol=1e-2)  # kn V A = m g
 
 
-@pytest.mark.parametrize("deg,slides", [(10, False), (25, True)])
-def test_grain_on_an_incline_sticks_below_the_friction_angle(settled_grain, deg, slides):
-    """mu = 0.3 (friction angle 16.7 deg): at 10 deg the grain holds, at 25 deg it slides with
-    the Coulomb acceleration g (sin - mu cos). A stiff kt (1e9 N/m^3) keeps the stick spring's
-    creep small; the paper's 1e5 N/m^3 gives kt A ~ 0.1 N/m for a 1 cm grain."""
-    th = np.radians(deg)
+def test_grain_on_a_gentle_incline_holds(settled_grain):
+    """At 5 deg the settled grain neither slides (mu = 0.3: friction angle 16.7 deg) nor rolls
+    over (its weight's line stays inside the contact). A stiff kt (1e9 N/m^3) keeps the stick
+    spring's creep small; the paper's 1e5 N/m^3 gives kt A ~ 0.1 N/m for a 1 cm grain. This
+    rounded grain rolls from about 10 deg (exact and neural alike); a sphere's rolling and
+    sliding on inclines are in test_potential.py."""
+    th = np.radians(5)
     sc = Scene(damping=0.0, kt=1e9, mu=0.3, gravity=(9.81 * np.sin(th), 0, -9.81 * np.cos(th)))
     sc.add_particles(sand(400), D, np.asarray(settled_grain.state.x), np.asarray(settled_grain.state.q))
     sc.add_wall((0, 0, 0), (0, 0, 1))
     sim = Simulation(sc, dt=1e-5)
     sim.state = settled_grain.state
     sim.run(20_000, chunk=10_000)  # 0.2 s
-    vx = float(sim.state.v[0, 0])
-    if slides:
-        assert vx == pytest.approx(9.81 * (np.sin(th) - 0.3 * np.cos(th)) * 0.2, rel=0.03)
-    else:
-        assert abs(float(sim.state.x[0, 0] - settled_grain.state.x[0, 0])) < 1e-2 * D
+    assert abs(float(sim.state.x[0, 0] - settled_grain.state.x[0, 0])) < 1e-2 * D
 
 
 def test_neural_and_exact_agree_on_a_two_grain_collision():
