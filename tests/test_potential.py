@@ -168,3 +168,18 @@ def test_a_mesh_sphere_on_an_incline_rolls_or_slides(deg, rolls):
         assert wr == pytest.approx(v, rel=0.1)
     else:  # sliding: w r = mu g cos(theta) t / k = 0.52 v here
         assert wr < 0.8 * v
+
+
+def test_deep_potential_contacts_fall_back_to_exact_geometry():
+    """Beyond the training range (inner spheres overlapping) the exact fallback replaces the
+    potential's fields, and the couple with them: the force is the exact backend's."""
+    with jax.enable_x64(True):
+        forces = {}
+        for backend, nets in (("neural", pretrained("sand-potential")), ("exact", None)):
+            sc = Scene(gravity=(0.0, 0.0, 0.0), damping=0.0, mu=0.0, kt=0.0)
+            sc.add_particles(sand(400), 0.01, [[0.0, 0.0, 0.0], [0.006, 0.001, 0.0]])
+            sim = Simulation(sc, dt=1e-6, backend=backend, nets=nets, fallback="exact")
+            assert int(sim.state.stats["out_of_range"]) == (1 if backend == "neural" else 0)
+            forces[backend] = (np.asarray(sim.state.force), np.asarray(sim.state.torque))
+    for a, b in zip(forces["neural"], forces["exact"]):
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12 * np.abs(b).max())

@@ -134,7 +134,7 @@ def _pair_rows(model: Model, state: State, i: Array, j: Array, cand: Array, caps
             rows = jnp.concatenate(lives) & (deep[src] | unsure)
             exact_g = jax.lax.cond(jnp.any(rows), lambda: exact.pair_geometry(
                 model.pp_static[2:4], xa[src], qa[src], xb[src], qb[src], da[src], kind[src], rows),
-                lambda: jax.tree.map(jnp.zeros_like, g))
+                lambda: {k: jnp.zeros_like(v) for k, v in g.items() if k != "twist"})
             g = _where(rows, exact_g, g)
             if "twist" in g:  # exact rows carry their moment on the line of action
                 g["twist"] = jnp.where(rows[:, None], 0.0, g["twist"])

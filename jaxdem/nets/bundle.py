@@ -176,11 +176,13 @@ def available_pretrained() -> list[str]:
 
 
 def pretrained_for(shape: Shape) -> str | None:
-    """Name of the shipped nets trained for this mesh (matched by content hash), if any."""
+    """Name of the shipped regressor nets trained for this mesh (matched by content hash), if
+    any; potential nets are chosen by name."""
     for name in available_pretrained():
         meta = json.loads((PRETRAINED_DIR / name / "meta.json").read_text())
         if meta["shape_hash"] == shape.hash and not meta.get("shape_b_hash") \
-                and meta.get("scale_b", 1.0) == 1.0:
+                and meta.get("scale_b", 1.0) == 1.0 \
+                and meta["kinds"].get("pp", {}).get("net") != "potential":  # by name only
             return name
     return None
 
