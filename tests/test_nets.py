@@ -160,3 +160,32 @@ def test_boundary_guided_dataset(data, tmp_path):
     with pytest.raises(ValueError, match="different dataset"):  # resuming with other guide nets
         generate_dataset(s, "pp", 600, 5, tmp_path / "g", workers=2, shard_size=300,
                          progress=False, guide=ContactNets(s, {"pp": other}), band=0.1)
+
+
+def test_cli_trains_evaluates_and_resumes_a_potential_net(data, tmp_path, capsys):
+    """`jaxdem train --net potential`: the Sobolev loss falls, a second call with more epochs
+    resumes the first, the bundle reloads with the same predictions, and `evaluate` reports the
+    errors of S and G (the net's gradient) besides the regressor's fields."""
+    from jaxdem.nets.potential import PotentialNet
+
+    root, _ = data
+    out = tmp_path / "pot"
+    args = ["train", "--data", str(root / "pp"), "--kind", "pp", "--out", str(out), "--net",
+            "potential", "--batch-size", "64", "--reg-width", "32", "--reg-depth", "2"]
+    assert main(args + ["--epochs", "2", "--quiet"]) == 0
+    assert main(args + ["--epochs", "4", "--quiet"]) == 0
+    hist = json.loads((out / "epochs_pp.json").read_text())
+    assert [h["epoch"] for h in hist] == [1, 2, 3, 4]  # resumed after epoch 2
+    assert hist[-1]["val_loss"] < hist[0]["val_loss"]
+    back = ContactNets.load(out)
+    assert isinstance(back.nets["pp"], PotentialNet) and back.contact == "potential"
+    pose = jnp.asarray(load_dataset(root / "pp_test").inputs[:50], jnp.float32)
+    got = back.predict_pair(pose[:, :3], pose[:, 3:])
+    assert set(got) == {"flag", "volume", "area", "point", "normal"}
+    assert np.all(np.isfinite(np.asarray(got["volume"])))
+    capsys.readouterr()
+    assert main(["evaluate", "--nets", str(out), "--data", str(root / "pp_test"), "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)["pp"]
+    assert rep["accuracy"] > 70 and 0 < rep["rel_error_S"] < 1
+    assert main(["train", "--data", str(root / "pb"), "--kind", "pb", "--out", str(out),
+                 "--net", "potential"]) == 2  # walls keep the regressor

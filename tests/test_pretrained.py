@@ -14,17 +14,19 @@ from jaxdem.rotations import quat_conj, quat_to_matrix
 from jaxdem.shapes import bolt, sand, sphere
 
 SHAPES = {"sphere": lambda: sphere(400), "sand": lambda: sand(400, seed=0), "bolt": lambda: bolt(1000),
-          "sand-fast": lambda: sand(400, seed=0)}  # smaller nets for the same grain
+          "sand-fast": lambda: sand(400, seed=0),  # smaller nets for the same grain
+          "sand-potential": lambda: sand(400, seed=0)}  # the energy-conserving pp model
 # Bounds on 2,000 fresh pp / 1,000 pb samples: the full-size test set's metrics (docs/BENCHMARKS.md)
 # minus a few standard errors of a sample this small.
 FLOORS = {"sphere": {"pp": (99.0, 3e-3), "pb": (99.2, 1.5e-3)},
           "sand": {"pp": (98.4, 1.0e-2), "pb": (99.5, 1.5e-3)},
           "bolt": {"pp": (98.0, 2.5e-2), "pb": (99.5, 2e-3)},
-          "sand-fast": {"pp": (98.4, 1.8e-2), "pb": (99.5, 4e-3)}}
+          "sand-fast": {"pp": (98.4, 1.8e-2), "pb": (99.5, 4e-3)},
+          "sand-potential": {"pp": (97.5, 1.4e-2), "pb": (99.5, 4e-3)}}
 
 
 def test_all_shipped_and_small():
-    assert available_pretrained() == ["bolt", "sand", "sand-fast", "sphere"]
+    assert available_pretrained() == ["bolt", "sand", "sand-fast", "sand-potential", "sphere"]
     size = sum(f.stat().st_size for f in PRETRAINED_DIR.rglob("*") if f.is_file())
     assert size < 20e6
     with pytest.raises(ValueError, match="no shipped nets named"):
@@ -50,7 +52,7 @@ def fresh(tmp_path_factory):
     root = tmp_path_factory.mktemp("fresh")
     out = {}
     for name, make in SHAPES.items():
-        if name == "sand-fast":
+        if "-" in name:  # variants share their shape's data
             continue
         s = make()
         generate_dataset(s, "pp", 2000, 4242, root / f"{name}_pp", workers=2, shard_size=1000,
@@ -63,9 +65,12 @@ def fresh(tmp_path_factory):
 
 @pytest.mark.parametrize("name", sorted(SHAPES))
 def test_shipped_nets_accuracy_on_fresh_data(name, fresh):
+    from jaxdem.nets.potential import PotentialNet, evaluate_potential
+
     nets = pretrained(name)
-    for ds in fresh[name.removesuffix("-fast")]:
-        m = evaluate(nets.nets[ds.kind], ds)
+    for ds in fresh[name.split("-")[0]]:
+        net = nets.nets[ds.kind]
+        m = evaluate_potential(net, ds) if isinstance(net, PotentialNet) else evaluate(net, ds)
         acc, mae = FLOORS[name][ds.kind]
         assert m["accuracy"] >= acc, (name, ds.kind, m["accuracy"])
         assert m["mae_mean"] <= mae, (name, ds.kind, m["mae_mean"])
@@ -109,5 +114,5 @@ def test_nets_directory_layout():
 def test_shipped_nets_are_found_by_shape():
     from jaxdem.nets.bundle import pretrained_for
 
-    assert [pretrained_for(make()) for make in SHAPES.values()] == ["sphere", "sand", "bolt", "sand"]
+    assert [pretrained_for(make()) for make in SHAPES.values()] == ["sphere", "sand", "bolt", "sand", "sand"]
     assert pretrained_for(sand(400, seed=1)) is None  # another grain: no nets
