@@ -8,7 +8,7 @@ STAMP  := $(VENV)/.installed
 
 # The long-running test modules run in a second process: one pytest process that compiles
 # hundreds of XLA programs over 25 minutes once died in XLA's CPU compiler (segfault, 2026-12-14).
-HEAVY := tests/test_scenarios.py tests/test_gradients.py tests/test_ensemble.py
+HEAVY := tests/test_scenarios.py tests/test_gradients.py tests/test_ensemble.py tests/test_potential.py
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV) || python3 -m venv $(VENV)
