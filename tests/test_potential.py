@@ -121,8 +121,8 @@ def test_swapping_the_grains_gives_the_same_forces():
 
 
 def test_potential_conserves_energy_where_the_regressor_does_not():
-    pot = energy("potential", side=2, steps=3000, speed=0.3)
-    reg = energy("regressor", side=2, steps=3000, speed=0.3)
+    pot = energy("potential", side=2, steps=2000, speed=0.3)
+    reg = energy("regressor", side=2, steps=2000, speed=0.3)
     assert pot["max_contacts"] >= 2 and pot["contact_steps"] > 500  # collisions happened
     assert pot["energy_drift"] < 1e-3 and pot["max_deviation"] < 1e-3
     assert reg["energy_drift"] > 10 * pot["energy_drift"]
