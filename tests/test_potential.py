@@ -181,5 +181,7 @@ def test_deep_potential_contacts_fall_back_to_exact_geometry():
             sim = Simulation(sc, dt=1e-6, backend=backend, nets=nets, fallback="exact")
             assert int(sim.state.stats["out_of_range"]) == (1 if backend == "neural" else 0)
             forces[backend] = (np.asarray(sim.state.force), np.asarray(sim.state.torque))
-    for a, b in zip(forces["neural"], forces["exact"]):  # the potential's own differs by %
+    # to float32: the exact callback crosses the host boundary in float32 (contact/exact.py);
+    # the potential's own force differs by per cents
+    for a, b in zip(forces["neural"], forces["exact"]):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-8 * np.abs(b).max())
