@@ -176,12 +176,15 @@ def cmd_bench(args: argparse.Namespace) -> int:
         raise ValueError("bench cundall measures sand grains: --backend neural or exact")
     m = cundall(args.backend, n=args.n, vertices=args.vertices, steps=args.steps or 100,
                 threads=args.threads, nets=args.nets, d_eq=args.d_eq, side=args.side, dt=args.dt)
-    if args.json:
-        print(json.dumps(m))
-    else:
-        print(f"{m['backend']}: {m['n']} grains x {m['steps']} steps in {m['seconds']:.2f} s "
-              f"(compile {m['compile_seconds']:.1f} s) on {m['threads']} threads: Cundall number "
-              f"{m['cundall']:.3g}; {m['contacts_per_particle']:.2f} contacts per particle")
+    return _report(args, m, lambda: (
+        f"{m['backend']}: {m['n']} grains x {m['steps']} steps in {m['seconds']:.2f} s "
+        f"(compile {m['compile_seconds']:.1f} s) on {m['threads']} threads: Cundall number "
+        f"{m['cundall']:.3g}; {m['contacts_per_particle']:.2f} contacts per particle"))
+
+
+def _report(args: argparse.Namespace, m: dict, line) -> int:
+    """Print a bench result as JSON (--json) or as the one line `line()` makes of it."""
+    print(json.dumps(m) if args.json else line())
     return 0
 
 
@@ -192,26 +195,20 @@ def _bench_ensemble(args: argparse.Namespace) -> int:
     side = 0.04 if args.side == 0.1 else args.side
     m = ensemble(members=args.members, n=n, steps=args.steps or 200, nets=args.nets or "sand-fast",
                  side=side, threads=args.threads, fixed=args.fixed_neighbours)
-    if args.json:
-        print(json.dumps(m))
-    else:
-        print(f"{m['members']} members x {m['n']} grains x {m['steps']} steps: ensemble "
-              f"{m['ensemble_seconds']:.2f} s, one by one {m['sequential_seconds']:.2f} s: "
-              f"speedup {m['speedup']:.2f}")
-    return 0
+    return _report(args, m, lambda: (
+        f"{m['members']} members x {m['n']} grains x {m['steps']} steps: ensemble "
+        f"{m['ensemble_seconds']:.2f} s, one by one {m['sequential_seconds']:.2f} s: "
+        f"speedup {m['speedup']:.2f}"))
 
 
 def _bench_energy(args: argparse.Namespace) -> int:
     from .bench import energy
 
     m = energy(args.contact, steps=args.steps or 6000, nets=args.nets, dt=args.dt)
-    if args.json:
-        print(json.dumps(m))
-    else:
-        print(f"{m['contact']}: {m['n']} grains, {m['steps']} steps, up to {m['max_contacts']} "
-              f"contacts at once: energy drift {m['energy_drift']:.2e} (largest deviation "
-              f"{m['max_deviation']:.2e}), {m['ms_per_step']:.2f} ms/step")
-    return 0
+    return _report(args, m, lambda: (
+        f"{m['contact']}: {m['n']} grains, {m['steps']} steps, up to {m['max_contacts']} "
+        f"contacts at once: energy drift {m['energy_drift']:.2e} (largest deviation "
+        f"{m['max_deviation']:.2e}), {m['ms_per_step']:.2f} ms/step"))
 
 
 def _bench_gradients(args: argparse.Namespace) -> int:
@@ -224,14 +221,11 @@ def _bench_gradients(args: argparse.Namespace) -> int:
     m = check_gradients(args.backend, steps=args.steps or 1000, nets=nets,
                         log=(lambda *_: None) if args.json else print)
     m["memory"] = memory_per_step(args.backend, nets=nets, log=lambda *_: None)
-    if args.json:
-        print(json.dumps(m))
-    else:
-        mem = m["memory"]["bytes_per_step"]
-        print(f"{m['backend']}, {m['steps']} steps: max relative error against finite differences "
-              f"{m['max_rel_error']:.2e}; reverse-mode memory per step {mem['checkpointed']:.0f} B "
-              f"checkpointed, {mem['plain']:.0f} B plain")
-    return 0
+    mem = m["memory"]["bytes_per_step"]
+    return _report(args, m, lambda: (
+        f"{m['backend']}, {m['steps']} steps: max relative error against finite differences "
+        f"{m['max_rel_error']:.2e}; reverse-mode memory per step {mem['checkpointed']:.0f} B "
+        f"checkpointed, {mem['plain']:.0f} B plain"))
 
 
 def cmd_train(args: argparse.Namespace) -> int:
