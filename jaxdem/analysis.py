@@ -3,8 +3,7 @@
 Conventions: stress is positive in compression; contact rows give the force on the cue j
 (pp: f = fn n + ft, normal n from i to j) and the branch vector l = x_j - x_i; wall rows give
 the force on the particle and the lever r from its centroid to where the force's line of action
-meets the wall plane (not the line's point nearest the centroid, which the engine reports as the
-contact point: that would change the normal-normal component).
+meets the wall plane (the engine's wall contact point).
 """
 
 from __future__ import annotations
@@ -75,6 +74,19 @@ def porosity(shapes, species, d_eq, x, q, lo, hi) -> float:
 
 
 # ---- forces -----------------------------------------------------------------------------------
+def net_forces(body_force: ArrayLike, pp_i: ArrayLike, pp_j: ArrayLike, pp_f: ArrayLike,
+               pb_p: ArrayLike, pb_f: ArrayLike) -> Array:
+    """Resultant force on each particle: its body force (n, 3), e.g. weight, plus the forces of
+    its contacts (pp_f on j and -pp_f on i; pb_f on the particle pb_p). The engine's stored
+    force also holds the local damping, which is not a force of the packing on the grain."""
+    net = np.array(body_force, float)
+    pp_f = np.asarray(pp_f, float).reshape(-1, 3)
+    np.add.at(net, np.asarray(pp_j, int), pp_f)
+    np.add.at(net, np.asarray(pp_i, int), -pp_f)
+    np.add.at(net, np.asarray(pb_p, int), np.asarray(pb_f, float).reshape(-1, 3))
+    return net
+
+
 def unbalanced_force_ratio(net_force: ArrayLike, contact_force: ArrayLike) -> float:
     """Mean |net force| over particles / mean |contact force| over contacts (0 at equilibrium)."""
     fc = np.linalg.norm(np.asarray(contact_force, float), axis=-1)

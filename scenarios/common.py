@@ -174,13 +174,16 @@ class Recorder:
         c = self.contacts()
         pp = c.get("pp", {"fn": np.zeros(0), "ft": np.zeros((0, 3)), "normal": np.zeros((0, 3))})
         pb = c.get("pb", {"fn": np.zeros(0), "ft": np.zeros((0, 3)), "normal": np.zeros((0, 3))})
-        fc = np.concatenate([pp["fn"][:, None] * pp["normal"] + pp["ft"],
-                             -pb["fn"][:, None] * pb["normal"] + pb["ft"]])
+        f_pp = pp["fn"][:, None] * pp["normal"] + pp["ft"]
+        f_pb = -pb["fn"][:, None] * pb["normal"] + pb["ft"]
+        fc = np.concatenate([f_pp, f_pb])
+        net = analysis.net_forces(np.asarray(m.mass)[:, None] * np.asarray(m.gravity),
+                                  pp.get("i", []), pp.get("j", []), f_pp, pb.get("p", []), f_pb)
         speed = np.linalg.norm(v, axis=1)
         row = {"t": float(s.t), "step": int(s.step), "stage": stage,
                "speed_mean": speed.mean(), "speed_min": speed.min(), "speed_max": speed.max(),
                "height_max": top.max(), "height_mean": top.mean(),
-               "unbalanced": analysis.unbalanced_force_ratio(np.asarray(s.force), fc),
+               "unbalanced": analysis.unbalanced_force_ratio(net, fc),
                "fn_mean_pp": float(pp["fn"].mean()) if len(pp["fn"]) else 0.0,
                "contacts_pp": len(pp["fn"]), "contacts_pb": len(pb["fn"]),
                "wall_x": np.asarray(s.wall_x), "wall_stress": self.sim.wall_stress()

@@ -33,6 +33,13 @@ def test_tops_of_rotated_particles():
 def test_unbalanced_force_ratio_and_force_distribution():
     assert analysis.unbalanced_force_ratio(np.zeros((3, 3)), [[0, 0, 2.0]]) == 0.0
     assert analysis.unbalanced_force_ratio([[0, 0, 1.0], [0, 0, 3.0]], [[2.0, 0, 0]]) == 1.0
+    # grain 1 rests on grain 0, which rests on the floor: weights 1 N; then the floor pushes 3 N
+    weight = [[0, 0, -1.0], [0, 0, -1.0]]
+    up = lambda f: [[0, 0, f]]  # noqa: E731
+    assert np.allclose(analysis.net_forces(weight, [0], [1], up(1.0), [0], up(2.0)), 0.0)
+    net = analysis.net_forces(weight, [0], [1], up(1.0), [0], up(3.0))
+    assert np.allclose(net, [[0, 0, 1.0], [0, 0, 0]])
+    assert analysis.unbalanced_force_ratio(net, up(1.0) + up(3.0)) == pytest.approx(0.25)
     d = analysis.force_distribution([0.1, 1.0, 1.9])
     assert d["mean"] == pytest.approx(1.0)
     assert d["weak_fraction"] == pytest.approx(1 / 3) and d["strong_fraction"] == pytest.approx(2 / 3)

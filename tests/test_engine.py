@@ -119,6 +119,20 @@ def test_critical_step_estimate_scales_with_stiffness():
     assert a / b == pytest.approx(2.0)
 
 
+def test_critical_step_is_set_by_the_largest_grains():
+    """Under F = kn V A at a given relative overlap, k / m grows as d: a grain twice as large
+    has a step 1/sqrt(2) as long, and a mixed scene gets the large grains' step."""
+    def estimate(*ds):
+        sc = Scene(gravity=(0, 0, 0))
+        for i, d in enumerate(ds):
+            sc.add_spheres(d, [[3 * i * 0.02, 0, 0]])
+        return critical_dt(Simulation(sc, dt=1e-6).model)
+
+    small, large = estimate(0.01, 0.01), estimate(0.02, 0.02)
+    assert small / large == pytest.approx(np.sqrt(2), rel=1e-9)
+    assert estimate(0.01, 0.02) == pytest.approx(large, rel=1e-12)
+
+
 def test_neighbour_overflow_is_reallocated_and_rerun():
     """Spheres falling into a heap gain neighbours: the list overflows, is reallocated and the
     chunk rerun; the result equals a run that never overflowed."""

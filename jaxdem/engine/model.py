@@ -84,7 +84,7 @@ class State:
     q: Array  # (N, 4) body -> world quaternions
     v: Array  # (N, 3)
     pi: Array  # (N, 3) body-frame angular momentum
-    force: Array  # (N, 3) last evaluated total force (incl. gravity, damping excluded)
+    force: Array  # (N, 3) last evaluated total force (gravity and local damping included)
     torque: Array  # (N, 3) world frame
     hist_ij: Array  # (2, P) the pair (i, j) of each neighbour slot whose spring hist_f holds
     hist_f: Array  # (P, 3) pair springs: tangential force on j

@@ -136,10 +136,11 @@ def _masses(g: _Group) -> tuple[float, np.ndarray, float, float]:
             g.shape.r_bound * g.d_eq, INNER_FRACTION * g.shape.r_inner * g.d_eq)
 
 
-def impact_overlap(model: Model, speed: float) -> float:
-    """Peak overlap depth / d of a head-on impact of two of the smallest particles (as equal
-    spheres) at `speed` each: kinetic energy of the reduced mass = the volume law's kn V^2 / 2."""
-    k = int(np.argmin(np.asarray(model.mass)))
+def impact_overlap(model: Model, speed: float, k: int | None = None) -> float:
+    """Peak overlap depth / d of a head-on impact of two particles like particle k (default: the
+    smallest; as equal spheres) at `speed` each: kinetic energy of the reduced mass = the volume
+    law's kn V^2 / 2."""
+    k = int(np.argmin(np.asarray(model.mass))) if k is None else k
     d, m = float(model.d_eq[k]), float(model.mass[k])
     return lens_depth(math.sqrt(2 * 0.5 * (0.5 * m) * (2 * speed) ** 2 / float(model.kn)), d)
 
@@ -155,13 +156,20 @@ def lens_depth(volume: float, d: float) -> float:
 
 
 def critical_dt(model: Model, overlap: float = 0.05, speed: float | None = None) -> float:
-    """Estimated critical step 2 sqrt(m_eff / k) for the smallest particle: k = dF/d(delta) of
-    two equal spheres of its size at an overlap of `overlap` d_eq, or at the peak overlap of an
-    impact at `speed` if that is deeper (F = kn V A stiffens as delta^2); m_eff is the pair's
-    reduced mass m / 2 when the scene has pairs, else m."""
+    """Estimated critical step: the least over the particle species of 2 sqrt(m_eff / k), with
+    k = dF/d(delta) of two equal spheres of the species' size at an overlap of `overlap` d_eq, or
+    at the peak overlap of an impact at `speed` if that is deeper (F = kn V A stiffens as
+    delta^2); m_eff is the pair's reduced mass m / 2 when the scene has pairs, else m. At a
+    given relative overlap k / m grows with d, so the largest grains usually set the step."""
+    species = np.unique(np.c_[np.asarray(model.d_eq), np.asarray(model.mass)], axis=0,
+                        return_index=True)[1]
+    return min(_species_dt(model, int(k), overlap, speed) for k in species)
+
+
+def _species_dt(model: Model, k: int, overlap: float, speed: float | None) -> float:
+    """critical_dt's estimate for particles like particle k."""
     if speed is not None:
-        overlap = max(overlap, impact_overlap(model, speed))
-    k = int(np.argmin(np.asarray(model.mass)))
+        overlap = max(overlap, impact_overlap(model, speed, k))
     r = 0.5 * float(model.d_eq[k])
     delta = overlap * 2 * r
     area = math.pi * (r * delta - delta ** 2 / 4)
