@@ -36,6 +36,9 @@ def test_cap_matches_the_exact_plane_clip():
         assert float(vol) == pytest.approx(g.volume, rel=1e-2)
         assert float(area) == pytest.approx(g.area, rel=1e-2)
     assert float(cap(jnp.asarray(0.5), jnp.asarray(0.0))[0]) == pytest.approx(2 / 3 * np.pi * 0.125)
+    # a sphere that has passed through the plane: all of it, and never a negative area
+    vol, area = cap(jnp.asarray(0.5), jnp.asarray(-0.6))
+    assert float(vol) == pytest.approx(4 / 3 * np.pi * 0.125) and float(area) == 0.0
 
 
 @pytest.mark.parametrize("r1,r2", [(0.5, 0.5), (0.3, 0.7)])

@@ -31,9 +31,9 @@ def lens(r1: Array, r2: Array, d: Array) -> tuple[Array, Array, Array]:
 
 def cap(r: Array, dist: Array) -> tuple[Array, Array]:
     """(volume, disc area) of the cap a plane at distance `dist` from the centre cuts off a
-    sphere of radius r (0 <= dist < r); zero when the plane misses."""
-    on = dist < r
-    depth = jnp.where(on, r - dist, 0.0)
+    sphere of radius r (-r <= dist < r); zero when the plane misses, the whole sphere (and no
+    area) once it has passed through: never a negative area, which would pull it further in."""
+    depth = jnp.clip(r - dist, 0.0, 2.0 * r)
     return (jnp.pi * depth ** 2 * (3 * r - depth) / 3.0, jnp.pi * depth * (2 * r - depth))
 
 
