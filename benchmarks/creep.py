@@ -7,12 +7,15 @@ nets are sand-fast's size). The packing first settles `--presettle` steps more w
 potential net (the cache predates the contact point's fix, and its grains now roll); from there
 each model settles `--settle` steps into its own equilibrium,
 then the mean grain-grain normal force is sampled every 100 steps over `--steps`: its COV, the
-mean grain speed (the creep) and the drift of the mean height; the time per step.
+mean grain speed (the creep) and the drift of the mean height, over the whole window and over
+its last `--tail` fraction (a packing that comes to rest has settled there: what is left is
+the contact model's own noise); the time per step.
 
-    python benchmarks/creep.py --presettle 30000 --settle 5000 --steps 20000 --out out/creep.json
+    python benchmarks/creep.py --presettle 30000 --settle 5000 --steps 100000 --out out/creep_1s.json
 
-Each model's result is written as it finishes, and a running model checkpoints every 2000
-steps (next to --out): rerunning the same command skips the finished models and resumes.
+Each model's series is checkpointed every 2000 steps (next to --out, with the state): rerunning
+the same command reads finished series back and resumes an unfinished one. The series are
+plotted next to --out (.png).
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-
+DT, EVERY = 1e-5, 100  # the paper's step (s); steps between samples
 MODELS = {"exact": ("exact", None), "regressor": ("neural", "sand-fast"),
           "potential": ("neural", "sand-potential")}
 
@@ -41,7 +44,7 @@ def simulation(model: str, x, q, side: float):
     sc = Scene(gravity=(0.0, 0.0, -9.81))
     sc.add_box((0.0, 0.0, 0.0), (side, side, 10 * side))
     sc.add_particles(sand(400), 0.01, x, q)
-    return Simulation(sc, dt=1e-5, backend=backend, nets=nets and load_nets(nets), workers=2)
+    return Simulation(sc, dt=DT, backend=backend, nets=nets and load_nets(nets), workers=2)
 
 
 def presettled(n: int, side: float, steps: int) -> dict:
@@ -58,16 +61,22 @@ def presettled(n: int, side: float, steps: int) -> dict:
                 "mean_speed": float(np.linalg.norm(np.asarray(sim.state.v), axis=1).mean())}
 
 
-def run(model: str, start: dict, settle: int, steps: int, every: int = 100,
-        ckpt: Path | None = None, save_every: int = 20) -> dict:
-    """Settle, then sample every `every` steps; with `ckpt`, the state and the samples so far
-    are saved every `save_every` samples and a rerun resumes from them."""
-    series = {"fn": [], "speed": [], "height": [], "seconds": 0.0}
+def run(model: str, start, settle: int, steps: int, ckpt: Path, every: int = EVERY,
+        save_every: int = 20) -> dict:
+    """The sampled series of one model: settle, then sample every `every` steps. The state and
+    the samples so far are saved in `ckpt` every `save_every` samples; a rerun resumes from
+    them, and a finished series is read back without a simulation. `start()` gives the
+    common start (called only when the model must run)."""
+    path = ckpt / "series.json"
+    series = json.loads(path.read_text()) if path.exists() else \
+        {"fn": [], "speed": [], "height": [], "seconds": 0.0}
+    if len(series["fn"]) >= steps // every:
+        return series
     with jax.enable_x64(True):
-        sim = simulation(model, start["x"], start["q"], start["side"])
-        if ckpt and (ckpt / "series.json").exists():
+        x0 = start()
+        sim = simulation(model, x0["x"], x0["q"], x0["side"])
+        if series["fn"]:
             sim.restore(ckpt)
-            series = json.loads((ckpt / "series.json").read_text())
         else:
             sim.run(settle, chunk=every, log=lambda *_: None)
         while len(series["fn"]) < steps // every:
@@ -78,13 +87,42 @@ def run(model: str, start: dict, settle: int, steps: int, every: int = 100,
             series["fn"].append(float(sim.contacts()["pp"]["fn"].mean()))  # live contacts only
             series["speed"].append(float(np.linalg.norm(np.asarray(sim.state.v), axis=1).mean()))
             series["height"].append(float(np.asarray(sim.state.x)[:, 2].mean()))
-            if ckpt and len(series["fn"]) % save_every == 0:
+            if len(series["fn"]) % save_every == 0 or len(series["fn"]) == steps // every:
                 sim.save(ckpt)
-                _write(str(ckpt / "series.json"), series)
-    fn, height = np.array(series["fn"]), series["height"]
-    return {"model": model, "fn_mean": float(fn.mean()), "fn_cov": float(fn.std() / fn.mean()),
-            "mean_speed": float(np.mean(series["speed"])), "height_drift": height[-1] - height[0],
+                _write(str(path), series)
+    return series
+
+
+def summary(series: dict, steps: int, tail: float) -> dict:
+    """COV of the mean contact force and mean grain speed over the whole window and over its
+    last `tail` fraction (where a packing that comes to rest has settled); height drift; cost."""
+    fn, speed, height = (np.asarray(series[k]) for k in ("fn", "speed", "height"))
+    k = len(fn) - max(2, round(tail * len(fn)))
+    return {"fn_mean": float(fn.mean()), "fn_cov": float(fn.std() / fn.mean()),
+            "mean_speed": float(speed.mean()), "fn_cov_tail": float(fn[k:].std() / fn[k:].mean()),
+            "mean_speed_tail": float(speed[k:].mean()), "height_drift": float(height[-1] - height[0]),
             "ms_per_step": 1e3 * series["seconds"] / steps, "fn_series": fn.tolist()}
+
+
+def plot(res: dict, every_s: float, path: Path) -> None:
+    """The mean contact force of each model over the sampling window, over its own mean."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.2))
+    for m, r in res.items():
+        fn = np.asarray(r["fn_series"])
+        ax.plot(every_s * np.arange(1, len(fn) + 1), fn / fn.mean(), lw=0.9,
+                label=f"{m} (COV {r['fn_cov']:.4f})")
+    ax.set_xlabel("time in the sampling window (s)")
+    ax.set_ylabel("mean contact force / its mean")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def _write(path: str, obj: dict) -> None:
@@ -101,34 +139,43 @@ def main() -> None:
                     help="steps the cached packing settles with the potential net first")
     ap.add_argument("--settle", type=int, default=5000, help="steps each model settles alone")
     ap.add_argument("--steps", type=int, default=10000)
+    ap.add_argument("--tail", type=float, default=0.4,
+                    help="fraction of the window at its end over which the tail COV is taken")
     ap.add_argument("--models", nargs="+", default=["potential", "regressor", "exact"])
     ap.add_argument("--out", default="out/creep.json")
     a = ap.parse_args()
     meta = {"n": a.n, "side": a.side, "presettle": a.presettle, "settle": a.settle,
-            "steps": a.steps, "command": "python benchmarks/creep.py " + " ".join(
+            "steps": a.steps, "tail": a.tail, "date": time.strftime("%Y-%m-%d"),
+            "command": "python benchmarks/creep.py " + " ".join(
                 f"--{k} {v}" for k, v in (("n", a.n), ("side", a.side), ("presettle", a.presettle),
-                                          ("settle", a.settle), ("steps", a.steps)))}
+                                          ("settle", a.settle), ("steps", a.steps), ("tail", a.tail)))}
+    starts: list[dict] = []
+
+    def start() -> dict:  # the common start, made once and only if a model must run
+        if not starts:
+            starts.append(presettled(a.n, a.side, a.presettle))
+            meta["presettled_speed"] = starts[0]["mean_speed"]
+            print(f"presettled {a.presettle} steps: mean speed {starts[0]['mean_speed']:.2e} m/s",
+                  flush=True)
+        return starts[0]
+
     res = {}
-    if os.path.exists(a.out):  # resume: keep the models a run of the same settings finished
-        old = json.load(open(a.out))
-        if {k: old["meta"].get(k) for k in meta} == meta:
-            res = old["results"]
-    start = presettled(a.n, a.side, a.presettle)
-    meta.update(presettled_speed=start["mean_speed"], date=time.strftime("%Y-%m-%d"))
-    print(f"presettled {a.presettle} steps: mean speed {start['mean_speed']:.2e} m/s", flush=True)
     for m in a.models:
-        if m not in res:
-            work = Path(a.out).with_suffix("") / f"{m}_p{a.presettle}_s{a.settle}_t{a.steps}"
-            res[m] = run(m, start, a.settle, a.steps, ckpt=work)
-            _write(a.out, {"meta": meta, "results": res})  # each model as it finishes
+        work = Path(a.out).with_suffix("") / f"{m}_n{a.n}_p{a.presettle}_s{a.settle}_t{a.steps}"
+        res[m] = {"model": m, **summary(run(m, start, a.settle, a.steps, work), a.steps, a.tail)}
+        _write(a.out, {"meta": meta, "results": res})  # each model as it finishes
         print(json.dumps({k: v for k, v in res[m].items() if k != "fn_series"}), flush=True)
     if "exact" in res:
-        for m in res:
-            res[m]["cov_over_exact"] = res[m]["fn_cov"] / res["exact"]["fn_cov"]
+        for r in res.values():
+            r["cov_over_exact"] = r["fn_cov"] / res["exact"]["fn_cov"]
+            r["cov_tail_over_exact"] = r["fn_cov_tail"] / res["exact"]["fn_cov_tail"]
     _write(a.out, {"meta": meta, "results": res})
+    plot(res, EVERY * DT, Path(a.out).with_suffix(".png"))
     for m, r in res.items():
         print(f"{m}: COV {r['fn_cov']:.4f} ({r.get('cov_over_exact', float('nan')):.2f} x exact), "
-              f"mean speed {r['mean_speed']:.2e} m/s, {r['ms_per_step']:.2f} ms/step")
+              f"last {a.tail:.0%}: {r['fn_cov_tail']:.2e} "
+              f"({r.get('cov_tail_over_exact', float('nan')):.2f} x exact), mean speed "
+              f"{r['mean_speed']:.2e} m/s ({r['mean_speed_tail']:.2e}), {r['ms_per_step']:.2f} ms/step")
 
 
 if __name__ == "__main__":
