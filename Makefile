@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench nets clean
+.PHONY: demo test bench nets paper clean
 
 # The long-running test modules run in a second process: one pytest process that compiles
 # hundreds of XLA programs over 25 minutes once died in XLA's CPU compiler (segfault, 2026-12-14).
@@ -40,6 +40,22 @@ bench: $(STAMP)
 # The shipped nets, from scratch (datasets, guide nets, training, evaluation): hours on 2 cores.
 nets: $(STAMP)
 	$(PY) training/pretrained.py sphere sand bolt sand-fast
+
+# The paper-size experiments (docs/REPRODUCTION.md), neural backend with the fast nets: about
+# 12 hours on 2 cores. Each run resumes after its last checkpoint and a finished one only
+# rewrites its outputs, so after an interruption run `make paper` again.
+PAPER ?= out/paper
+JAXDEM := $(VENV)/bin/jaxdem
+paper: $(STAMP)
+	$(JAXDEM) run packing --backend neural --preset paper --nets sand-fast --out $(PAPER)/packing
+	$(JAXDEM) run column_collapse --backend neural --preset paper --nets sand-fast \
+	    --set packing=$(PAPER)/packing --out $(PAPER)/collapse
+	$(JAXDEM) run triaxial --backend neural --preset paper --nets sand-fast --density dense \
+	    --out $(PAPER)/tx_dense
+	$(JAXDEM) run triaxial --backend neural --preset paper --nets sand-fast --density loose \
+	    --out $(PAPER)/tx_loose
+	$(JAXDEM) compare $(PAPER)/tx_dense $(PAPER)/tx_loose --out $(PAPER)/tx_compare
+	$(JAXDEM) run vertex_sweep --backend both --preset paper --out $(PAPER)/sweep
 
 clean:
 	rm -rf out .pytest_cache
