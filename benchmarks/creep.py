@@ -95,11 +95,15 @@ def run(model: str, start, settle: int, steps: int, ckpt: Path, every: int = EVE
 
 def summary(series: dict, steps: int, tail: float) -> dict:
     """COV of the mean contact force and mean grain speed over the whole window and over its
-    last `tail` fraction (where a packing that comes to rest has settled); height drift; cost."""
+    last `tail` fraction (where a packing that comes to rest has settled), there also less its
+    linear trend (the fluctuation without a slow drift of the mean); height drift; cost."""
     fn, speed, height = (np.asarray(series[k]) for k in ("fn", "speed", "height"))
-    k = len(fn) - max(2, round(tail * len(fn)))
+    k = len(fn) - max(3, round(tail * len(fn)))
+    t = np.arange(len(fn) - k)
+    wiggle = fn[k:] - np.polyval(np.polyfit(t, fn[k:], 1), t)  # the tail less its linear trend
     return {"fn_mean": float(fn.mean()), "fn_cov": float(fn.std() / fn.mean()),
             "mean_speed": float(speed.mean()), "fn_cov_tail": float(fn[k:].std() / fn[k:].mean()),
+            "fn_cov_tail_detrended": float(wiggle.std() / fn[k:].mean()),
             "mean_speed_tail": float(speed[k:].mean()), "height_drift": float(height[-1] - height[0]),
             "ms_per_step": 1e3 * series["seconds"] / steps, "fn_series": fn.tolist()}
 
@@ -169,6 +173,8 @@ def main() -> None:
         for r in res.values():
             r["cov_over_exact"] = r["fn_cov"] / res["exact"]["fn_cov"]
             r["cov_tail_over_exact"] = r["fn_cov_tail"] / res["exact"]["fn_cov_tail"]
+            r["cov_tail_detrended_over_exact"] = (r["fn_cov_tail_detrended"]
+                                                  / res["exact"]["fn_cov_tail_detrended"])
     _write(a.out, {"meta": meta, "results": res})
     plot(res, EVERY * DT, Path(a.out).with_suffix(".png"))
     for m, r in res.items():
