@@ -417,6 +417,23 @@ def test_cli_bench_cundall_prints_json_and_caches_the_packing(tmp_path, monkeypa
     assert len(list(tmp_path.glob("packed_*.npz"))) == 1  # made once, shared by both backends
 
 
+def test_packed_large_grains_are_the_reference_packing_scaled(tmp_path, monkeypatch):
+    """Grains of d_eq 0.1 m (the vertex sweep's) get the 1 cm packing of a box scaled alike,
+    scaled by 10: settled on the floor of their box, not launched (a 10 cm settling from
+    overlapping starts once flew off at 20 m/s), and the one cache entry serves both sizes."""
+    from jaxdem.scenes.packed import packed_grains
+
+    monkeypatch.setenv("JAXDEM_CACHE", str(tmp_path))
+    small = packed_grains(n=27, d_eq=0.01, side=0.035, log=lambda *_: None)
+    large = packed_grains(n=27, d_eq=0.1, side=0.35, log=lambda *_: None)
+    np.testing.assert_array_equal(large["x"], 10 * small["x"])
+    np.testing.assert_array_equal(large["q"], small["q"])
+    x = large["x"]
+    assert large["side"] == 0.35 and np.all((x[:, :2] > 0) & (x[:, :2] < 0.35))
+    assert 0 < x[:, 2].min() < 0.1 and x[:, 2].max() < 0.3  # 9 a layer: three layers, on the floor
+    assert len(list(tmp_path.glob("packed_*.npz"))) == 1
+
+
 def test_tangential_springs_follow_their_pairs_across_neighbour_rebuilds():
     """Springs are stored per neighbour slot and carried by pair: a frictional cloud gives the
     same trajectory with a small skin (frequent rebuilds, slots reshuffled) as with a large one."""

@@ -1,6 +1,6 @@
 """A dense packed state of sand grains in a box, made once and cached: the benchmark's scene.
 
-Made in two stages, both with this engine: spheres of d_eq rain into the box under gravity
+Made in two stages, both with this engine (at 1 cm; other sizes are scaled): spheres of d_eq rain into the box under gravity
 (analytic sphere backend, light damping, cheap), then sand grains with uniform random orientations replace them
 and settle under gravity with the shipped neural nets. Positions and quaternions are cached in
 an .npz keyed by every input (written atomically); the mesh resolution is not part of the key,
@@ -20,6 +20,7 @@ from ..rotations import random_quaternions
 from ..shapes import sand
 
 VERSION = 2
+REFERENCE_D = 0.01  # m: the grain size packings are made at (the paper's)
 
 
 def cache_dir() -> Path:
@@ -45,11 +46,10 @@ def _rain_spheres(n: int, d: float, side: float, rng: np.random.Generator, log) 
     lattice[:, :2] += rng.uniform(-0.02, 0.02, (n, 2)) * d
     sc = _box_scene(side, 10 * side, damping=0.2)  # c = 0.7 would slow the free fall to 0.3 g
     sc.add_spheres(d, lattice)
-    scale = d / 0.01  # falls and speeds grow with the size; dt may not (stiffer contacts)
     sim = Simulation(sc, dt=2e-5)
-    for _ in range(int(50 * max(1.0, np.sqrt(scale)))):
+    for _ in range(50):
         out = sim.run(1000, chunk=1000, log=log)
-        if out["max_speed"][-1] < 0.05 * np.sqrt(scale):
+        if out["max_speed"][-1] < 0.05:
             break
     log(f"spheres settled: max speed {out['max_speed'][-1]:.2e} m/s at t = {float(sim.state.t):.3f} s")
     return np.asarray(sim.state.x)
@@ -62,22 +62,29 @@ def _settle_grains(x: np.ndarray, q: np.ndarray, d_eq: float, side: float, log) 
 
     sc = _box_scene(side, 10 * side)
     sc.add_particles(sand(400), d_eq, x, q)
-    scale = d_eq / 0.01  # the paper's dt 1e-5 s at 1 cm, 1e-4 s at 10 cm
-    sim = Simulation(sc, dt=1e-5 * scale)
+    sim = Simulation(sc, dt=1e-5)
     for _ in range(10):
         out = sim.run(1000, chunk=1000, log=log)
         log(f"grains: t = {float(sim.state.t):.3f} s, max speed {out['max_speed'][-1]:.2e} m/s, "
             f"{out['contacts_pp'][-1] / len(x):.2f} contacts per grain")
-        if out["max_speed"][-1] < 0.02 * np.sqrt(scale):
+        if out["max_speed"][-1] < 0.02:
             break
     return np.asarray(sim.state.x), np.asarray(sim.state.q)
 
 
 def packed_grains(n: int = 2400, d_eq: float = 0.01, side: float = 0.1, seed: int = 0,
                   log=print) -> dict:
-    """Positions (n, 3), quaternions (n, 4) and the box side of n settled sand grains."""
+    """Positions (n, 3), quaternions (n, 4) and the box side of n settled sand grains. Grains of
+    another size get the packing of REFERENCE_D grains in a box scaled alike, scaled up: under
+    F = kn V A at the paper's kn the overlaps of a settling start store an energy per mass that
+    grows as d^3 (they launch 10 cm grains at 20 m/s, measured), while the scaled packing keeps
+    the contacts that a benchmark step evaluates."""
     import jax
 
+    if d_eq != REFERENCE_D:
+        k = d_eq / REFERENCE_D
+        ref = packed_grains(n=n, d_eq=REFERENCE_D, side=round(side / k, 12), seed=seed, log=log)
+        return {"x": k * ref["x"], "q": ref["q"], "side": side, "path": ref["path"]}
     key = json.dumps({"n": n, "d_eq": d_eq, "side": side, "seed": seed, "version": VERSION},
                      sort_keys=True)
     path = cache_dir() / f"packed_{hashlib.sha1(key.encode()).hexdigest()[:12]}.npz"
