@@ -23,6 +23,16 @@ def limit_threads(threads: int | None) -> None:
                                    " --xla_cpu_multi_thread_eigen=false").strip()
 
 
+def similar_kn(d_eq: float, kn: float = 1e14) -> float:
+    """kn for grains of d_eq under which the packing of REFERENCE_D grains at `kn`, scaled up to
+    d_eq, is still at rest: F = kn V A grows as kn d^5 and the weight as d^3, so kn ~ d^-2. (At
+    the paper's 1e14, 10 cm grains at a scaled packing's overlaps fly apart; the paper does not
+    give Sec. 5.2's kn, and the step's cost does not depend on it.)"""
+    from .scenes.packed import REFERENCE_D
+
+    return kn * (REFERENCE_D / d_eq) ** 2
+
+
 def packed_simulation(backend: str, n: int, vertices: int, threads: int, dt: float = 1e-5,
                       nets: str | None = None, d_eq: float = 0.01, side: float = 0.1,
                       fallback: str | None = "exact"):
@@ -39,7 +49,7 @@ def packed_simulation(backend: str, n: int, vertices: int, threads: int, dt: flo
     side = packed["side"]
     shape = sand(vertices)
     with jax.enable_x64(True):
-        sc = Scene(gravity=(0.0, 0.0, -9.81))
+        sc = Scene(gravity=(0.0, 0.0, -9.81), kn=similar_kn(d_eq))
         sc.add_box((0.0, 0.0, 0.0), (side, side, 10 * side))
         sc.add_particles(shape, d_eq, packed["x"], packed["q"])
         bundle = None

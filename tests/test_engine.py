@@ -421,6 +421,7 @@ def test_packed_large_grains_are_the_reference_packing_scaled(tmp_path, monkeypa
     """Grains of d_eq 0.1 m (the vertex sweep's) get the 1 cm packing of a box scaled alike,
     scaled by 10: settled on the floor of their box, not launched (a 10 cm settling from
     overlapping starts once flew off at 20 m/s), and the one cache entry serves both sizes."""
+    from jaxdem.bench import packed_simulation, similar_kn
     from jaxdem.scenes.packed import packed_grains
 
     monkeypatch.setenv("JAXDEM_CACHE", str(tmp_path))
@@ -432,6 +433,12 @@ def test_packed_large_grains_are_the_reference_packing_scaled(tmp_path, monkeypa
     assert large["side"] == 0.35 and np.all((x[:, :2] > 0) & (x[:, :2] < 0.35))
     assert 0 < x[:, 2].min() < 0.1 and x[:, 2].max() < 0.3  # 9 a layer: three layers, on the floor
     assert len(list(tmp_path.glob("packed_*.npz"))) == 1
+    # under the similar kn (1e12 at 10 cm) the scaled packing stays at rest at the paper's dt
+    # 1e-4 s; at 1e14 its overlaps would launch the grains
+    sim = packed_simulation("neural", 27, 400, 1, dt=1e-4, d_eq=0.1, side=0.35)
+    assert float(sim.model.kn) == pytest.approx(similar_kn(0.1)) == pytest.approx(1e12)
+    out = sim.run(300, chunk=300, log=lambda *_: None)
+    assert out["max_speed"].max() < 0.2 and out["contacts_pp"][-1] > 13
 
 
 def test_tangential_springs_follow_their_pairs_across_neighbour_rebuilds():

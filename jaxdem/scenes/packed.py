@@ -77,8 +77,8 @@ def packed_grains(n: int = 2400, d_eq: float = 0.01, side: float = 0.1, seed: in
     """Positions (n, 3), quaternions (n, 4) and the box side of n settled sand grains. Grains of
     another size get the packing of REFERENCE_D grains in a box scaled alike, scaled up: under
     F = kn V A at the paper's kn the overlaps of a settling start store an energy per mass that
-    grows as d^3 (they launch 10 cm grains at 20 m/s, measured), while the scaled packing keeps
-    the contacts that a benchmark step evaluates."""
+    grows as d^3 (they launch 10 cm grains at 20 m/s, measured); the scaled packing keeps the
+    contacts a benchmark step evaluates and is at rest under `bench.similar_kn`."""
     import jax
 
     if d_eq != REFERENCE_D:
