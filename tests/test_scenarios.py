@@ -9,6 +9,10 @@ import pytest
 
 from jaxdem.cli import main
 
+# the module fixture runs the five quick scenarios: 535 s alone on 2 cores (2026-12-15), near
+# the suite-wide 600 s
+pytestmark = pytest.mark.timeout(1200)
+
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
