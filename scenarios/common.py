@@ -34,7 +34,8 @@ def lattice(n: int, lo, hi, spacing: float, rng: np.random.Generator, jitter: fl
     """n centres on a cubic lattice filling [lo, hi] in x and y, layer after layer upwards from
     lo[2], with a small random offset: grains inserted at once, without overlap."""
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    nx, ny = (int((hi[k] - lo[k]) // spacing) for k in (0, 1))
+    # sites per row; the rounding keeps k sites in a box of k * spacing (11 * s // s is 10.0)
+    nx, ny = (int(np.floor((hi[k] - lo[k]) / spacing * (1 + 1e-9))) for k in (0, 1))
     if nx < 1 or ny < 1:
         raise ValueError(f"a box of {hi - lo} m holds no lattice site of spacing {spacing} m")
     k = np.arange(n)
@@ -200,9 +201,13 @@ class Recorder:
         return {}
 
     def frame(self) -> None:
+        """A VTK frame of the current state, unless the last frame already shows this time (the
+        final frame of a run whose last sample wrote one, or of a finished run resumed)."""
         from jaxdem.io.vtk import write_frame
 
         s, m = self.sim.state, self.sim.model
+        if self.frames and self.frames[-1][0] == float(s.t):
+            return
         x = np.asarray(s.x)
         half = 0.75 * float(np.max(x.max(0) - x.min(0))) + 2 * float(np.max(np.asarray(m.d_eq)))
         names = write_frame(self.out / "vtk", len(self.frames), self.shapes, np.asarray(m.species),

@@ -474,3 +474,15 @@ def test_tangential_springs_follow_their_pairs_across_neighbour_rebuilds():
     moved = carry_history(s, jax.numpy.asarray(new), 27)
     np.testing.assert_array_equal(np.asarray(moved.hist_f)[:-1], np.asarray(s.hist_f)[live][perm])
     assert not np.asarray(moved.hist_f)[-1].any()
+
+
+def test_a_particle_behind_a_wall_is_refused_by_name():
+    sc = Scene(gravity=(0, 0, -9.81))
+    sc.add_box((0, 0, 0), (0.1, 0.1, 0.1), top=True)
+    sc.add_spheres(0.01, [[0.05, 0.05, 0.05], [0.05, 0.05, 0.13]])
+    with pytest.raises(ValueError, match=r"particle 1 starts behind wall 5 .* 0\.03 m beyond"):
+        Simulation(sc, dt=1e-5)
+    inside = Scene(gravity=(0, 0, -9.81))
+    inside.add_box((0, 0, 0), (0.1, 0.1, 0.1), top=True)
+    inside.add_spheres(0.01, [[0.05, 0.05, 0.05], [0.05, 0.05, 0.09]])
+    Simulation(inside, dt=1e-5)  # the same scene inside its box builds

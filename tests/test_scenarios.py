@@ -40,6 +40,11 @@ def test_packing_settles_to_a_sensible_porosity(runs):
         assert (d / f).stat().st_size > 0
 
 
+def _pvd_times(d) -> list[float]:
+    sets = ET.parse(d / "vtk" / "series.pvd").getroot().find("Collection").findall("DataSet")
+    return [float(s.get("timestep")) for s in sets if s.get("part") == "0"]
+
+
 def test_packing_vtk_opens_with_the_vtk_reader(runs):
     from vtkmodules.vtkIOXML import vtkXMLUnstructuredGridReader
 
@@ -119,7 +124,25 @@ def test_a_finished_run_extends_its_last_stage(runs, capsys):
     assert main(["run", "packing", "--preset", "quick", "--set", "duration=0.72", "--out", str(d)]) == 0
     longer = json.loads((d / "metrics.json").read_text())
     assert longer["steps"] == m["steps"] + 1000 and longer["duration"] == 0.72
+    times = _pvd_times(d)  # one frame per time, through the resume and the extension
+    assert times[-1] == pytest.approx(0.72) and np.all(np.diff(times) > 0)
     t = np.load(d / "series.npz")["t"]
     assert t[-1] == pytest.approx(0.72) and np.all(np.diff(t) > 0)
     assert main(["run", "packing", "--preset", "quick", "--set", "side=0.07", "--out", str(d)]) == 2
     assert "may grow" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("n, aspect", [(2150, 2.0), (150, 1.0)])
+def test_the_triaxial_lattice_fills_its_box(n, aspect):
+    """k sites per row in a base k spacings wide (floor division gave 11 s // s = 10 at the
+    paper's size, and 22 layers in a box of 18: grains above the top wall, launched at once)."""
+    from scenarios.common import lattice
+    from scenarios.triaxial import D_EQ
+    from jaxdem.shapes import sand
+
+    spacing = 2.05 * sand(400).r_bound * D_EQ
+    k = int(np.ceil((n / aspect) ** (1 / 3)))
+    x = lattice(n, (0, 0, 0), (k * spacing, k * spacing, 0), spacing, np.random.default_rng(0))
+    layers = np.ceil(n / k ** 2)
+    assert len(np.unique(np.floor(x[:, 2] / spacing))) == layers
+    assert x[:, 2].max() < layers * spacing and x[:, :2].max() < k * spacing

@@ -272,6 +272,7 @@ class Simulation:
                       pp_params=pp_params, pb_params=pb_params, pp_backend=pp, pb_backend=pb,
                       pp_static=pp_static, pb_static=pb_static)
         x = np.concatenate([g.x for g in scene.groups])
+        _check_inside_walls(x, walls)
         q = np.concatenate([g.q for g in scene.groups])
         v = np.concatenate([g.v for g in scene.groups])
         w = np.concatenate([g.w for g in scene.groups])
@@ -369,8 +370,8 @@ class Simulation:
             while done < steps:
                 k = min(chunk, steps - done)
                 (state, nbrs), out = self._chunk_fn(k)(self.model, self.state, self.nbrs)
-                if self.nbrs is not None and not self._inside(np.asarray(state.x)) and \
-                        np.isfinite(np.asarray(state.x)).all():
+                if self.nbrs is not None and not self._inside(np.asarray(state.x)):
+                    self._check(state, out)  # a blow-up, not a flow: do not grow the domain for it
                     ext = np.concatenate([np.asarray(self.state.x), np.asarray(state.x)])
                     ext = ext[np.isfinite(ext).all(1)]
                     self._nbr_fn, self.nbrs = self._neighbours(ext)
@@ -595,6 +596,19 @@ class Simulation:
             f"{what} at step {at} (particle {who}); likely causes: dt {float(self.model.dt):g} s "
             f"against the estimated critical {critical_dt(self.model):.3g} s, a too stiff kn "
             f"({float(self.model.kn):g}), or overlapping initial positions")
+
+
+def _check_inside_walls(x: np.ndarray, walls: list) -> None:
+    """Every centre on the domain side of every wall: a grain that starts behind a wall plane
+    is pushed through it at once (a lattice taller than its box launched grains at 100 m/s)."""
+    for k, (point, normal, *_) in enumerate(walls):
+        depth = (x - point) @ normal
+        if np.any(depth < 0):
+            i = int(np.argmin(depth))
+            raise ValueError(f"particle {i} starts behind wall {k} (its centre {np.round(x[i], 4).tolist()} "
+                             f"is {-depth[i]:.3g} m beyond the plane through "
+                             f"{np.round(point, 4).tolist()} with inward normal {np.round(normal, 3).tolist()}): "
+                             "place every particle inside the walls, or move the wall")
 
 
 def _bucket(n: int) -> int:
