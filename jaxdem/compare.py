@@ -33,8 +33,8 @@ def table(a: dict, b: dict, name_a: str, name_b: str) -> str:
             if va != vb and isinstance(va, str):
                 lines.append(f"| {k} | {va} | {vb} | | |")
             continue
-        rel = (vb - va) / va if va else float("nan")
-        lines.append(f"| {k} | {va:.5g} | {vb:.5g} | {vb - va:.3g} | {rel:+.2%} |")
+        rel = f"{(vb - va) / va:+.2%}" if va else "–"  # no relative difference from zero
+        lines.append(f"| {k} | {va:.5g} | {vb:.5g} | {vb - va:.3g} | {rel} |")
     return "\n".join(lines)
 
 

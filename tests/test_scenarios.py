@@ -108,6 +108,7 @@ def test_compare_writes_a_table_and_plots(runs, tmp_path):
     assert main(["compare", str(a), str(b), "--out", str(tmp_path)]) == 0
     text = (tmp_path / "compare.md").read_text()
     assert "q_over_p_peak" in text and (tmp_path / "compare.png").stat().st_size > 0
+    assert "| seed | 0 | 0 | 0 | – |" in text and "nan" not in text  # no relative change from 0
     assert main(["compare", str(a), str(runs["packing"][0]), "--out", str(tmp_path)]) == 2
 
 
