@@ -88,6 +88,9 @@ def run(backend: str = "neural", preset: str = "quick", out: str | Path = "out/c
         rec.stage("pack", 0 if cfg["packing"] else int(round(cfg["duration"] / cfg["dt"])))
         x0, top0 = surface(rec)
         h0 = rec.value("height_initial", lambda: float(top0.max()))
+        started = rec.progress["stages"].get("collapse", 0) > 0  # a run from before this value
+        phi0 = rec.value("porosity_initial", lambda: float("nan") if started else
+                         packing.assembly(rec, cfg["side"], cfg.get("width", cfg["side"]))[0])
         rec.stage("collapse", int(round(cfg["collapse"] / cfg["dt"])),
                   setup=lambda: sim.remove_wall(GATE))
         rec.frame()
@@ -97,6 +100,7 @@ def run(backend: str = "neural", preset: str = "quick", out: str | Path = "out/c
         ser = rec.arrays()
         metrics = {"scenario": "column_collapse", **cfg,
                    "repose_angle_deg": fit["angle_deg"], "height_initial": h0,
+                   "porosity_initial": phi0,
                    "height": float(top.max()), "run_out": float(x.max() - cfg["side"]),
                    "aspect_ratio_initial": h0 / cfg["side"],
                    "speed_max_final": float(ser["speed_max"][-1]),

@@ -44,22 +44,34 @@ def build(cfg: dict, backend: str, nets=None):
     return sim, [shape]
 
 
-def packed_metrics(rec: Recorder, side: float) -> dict:
-    """Porosity of the whole assembly (wall to wall, floor to the mean free-surface height:
-    the highest grain top per d_eq-wide column, averaged; as the paper's assembly porosity)
-    and of its interior (one d_eq from the walls and the floor, two below the surface: no
-    wall effect), heights, speeds, unbalanced force ratio, force distribution and fabric."""
+def assembly(rec: Recorder, side: float, width: float) -> tuple[float, float]:
+    """(porosity, surface) of the grains in the box of side (x) by width (y): wall to wall,
+    floor to the mean free-surface height (the highest grain top per d_eq-wide column,
+    averaged), as the paper's assembly porosity."""
     s, m = rec.sim.state, rec.sim.model
     x, q = np.asarray(s.x), np.asarray(s.q)
     sp, d = np.asarray(m.species), np.asarray(m.d_eq)
     top = analysis.tops(rec.shapes, sp, d, x, q)
-    surface = analysis.surface_height(x, top, (0, 0), (side, side), D_EQ)
-    inner = (D_EQ, D_EQ, D_EQ), (side - D_EQ, side - D_EQ, surface - 2 * D_EQ)
+    surface = analysis.surface_height(x, top, (0, 0), (side, width), D_EQ)
+    return analysis.porosity(rec.shapes, sp, d, x, q, (0, 0, 0), (side, width, surface)), surface
+
+
+def packed_metrics(rec: Recorder, side: float, width: float) -> dict:
+    """Porosity of the whole assembly (`assembly`) and of its interior (one d_eq from the
+    walls and the floor, two below the surface: no wall effect), heights, speeds, unbalanced
+    force ratio, force distribution and fabric."""
+    s, m = rec.sim.state, rec.sim.model
+    x, q = np.asarray(s.x), np.asarray(s.q)
+    sp, d = np.asarray(m.species), np.asarray(m.d_eq)
+    top = analysis.tops(rec.shapes, sp, d, x, q)
+    whole, surface = assembly(rec, side, width)
+    inner = (D_EQ, D_EQ, D_EQ), (side - D_EQ, width - D_EQ, surface - 2 * D_EQ)
     c = rec.sim.contacts()
     ser = rec.arrays()
     last = slice(max(0, len(ser["t"]) * 4 // 5), None)  # the last fifth of the run
-    return {"porosity": analysis.porosity(rec.shapes, sp, d, x, q, (0, 0, 0), (side, side, surface)),
-            "porosity_interior": analysis.porosity(rec.shapes, sp, d, x, q, *inner),
+    return {"porosity": whole,
+            "porosity_interior": analysis.porosity(rec.shapes, sp, d, x, q, *inner)
+            if np.all(np.subtract(inner[1], inner[0]) > 0) else float("nan"),  # box 2 d_eq wide
             "surface": surface, "interior_box": [list(inner[0]), list(inner[1])],
             "height": float(top.max()), "height_mean": float(top.mean()),
             "speed_mean_final": float(ser["speed_mean"][-1]),
@@ -94,7 +106,7 @@ def run(backend: str = "neural", preset: str = "quick", out: str | Path = "out/p
         rec.stage("settle", int(round(cfg["duration"] / cfg["dt"])))
         rec.frame()
         rec.checkpoint()
-        metrics = {"scenario": "packing", **cfg, **packed_metrics(rec, cfg["side"])}
+        metrics = {"scenario": "packing", **cfg, **packed_metrics(rec, cfg["side"], cfg.get("width", cfg["side"]))}
         metrics["plots"] = plots(rec, out, f"packing, {backend}, {cfg['n']} grains")
     write_metrics(out, metrics)
     return metrics

@@ -34,7 +34,8 @@ def test_packing_settles_to_a_sensible_porosity(runs):
     assert m["speed_mean_final"] < 0.02 and m["unbalanced_final"] < 0.2
     assert m["contacts_per_particle"] > 3
     solid = m["n"] * np.pi / 6 * 0.01 ** 3
-    assert m["surface"] == pytest.approx(solid / ((1 - m["porosity"]) * m["side"] ** 2), rel=0.15)
+    area = m["side"] * m.get("width", m["side"])
+    assert m["surface"] == pytest.approx(solid / ((1 - m["porosity"]) * area), rel=0.15)
     assert m["height"] > m["surface"]
     for f in ("packing.png", "force_distribution.png", "fabric.png", "series.npz"):
         assert (d / f).stat().st_size > 0
@@ -74,6 +75,8 @@ def test_column_collapse_gives_a_repose_angle(runs):
     _, m = runs["column_collapse"]
     assert 15.0 <= m["repose_angle_deg"] <= 35.0
     assert m["run_out"] > 0.5 * m["side"] and m["height"] < 0.8 * m["height_initial"]
+    # the column before the gate opens, over its whole 0.04 x 0.1 m box (not side x side)
+    assert 0.35 <= m["porosity_initial"] <= 0.55
 
 
 def test_triaxial_q_over_p_rises_then_levels_and_dense_dilates(runs):
