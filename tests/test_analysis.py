@@ -94,3 +94,25 @@ def test_repose_angle_of_a_synthetic_slope():
     z[::5] = np.maximum(0.0, 0.1 - np.tan(np.radians(30)) * x[::5])  # the surface grains
     fit = analysis.repose_angle(x, z, bin_width=0.005)
     assert fit["angle_deg"] == pytest.approx(30.0, abs=1.0)
+
+
+def test_a_packing_in_a_box_that_is_not_square_is_measured_over_side_by_width(tmp_path):
+    """The assembly's porosity box is side (x) by width (y): its solid fraction times that box
+    is the grains' volume below the surface, counted in a box unbounded in y (side x side, the
+    old error, would read a solid fraction half as large in this 0.04 x 0.02 m slot)."""
+    import jax
+
+    from scenarios import packing
+    from scenarios.common import Recorder
+
+    cfg = {"n": 12, "side": 0.04, "width": 0.02, "seed": 0, "dt": 2e-5}
+    with jax.enable_x64(True):
+        sim, shapes = packing.build(cfg, "exact")
+        rec = Recorder(sim, shapes, tmp_path, cfg, every=1)
+        phi, surface = packing.assembly(rec, cfg["side"], cfg["width"])
+        s, m = sim.state, sim.model
+        solid = analysis.solid_volume_in_box(shapes, np.asarray(m.species), np.asarray(m.d_eq),
+                                             np.asarray(s.x), np.asarray(s.q),
+                                             (0, -1, 0), (cfg["side"], 1, surface))
+    assert solid > 0
+    assert (1 - phi) * cfg["side"] * cfg["width"] * surface == pytest.approx(solid, rel=1e-9)
