@@ -44,16 +44,16 @@ def build(cfg: dict, backend: str, nets=None):
     return sim, [shape]
 
 
-def assembly(rec: Recorder, side: float, width: float) -> tuple[float, float]:
-    """(porosity, surface) of the grains in the box of side (x) by width (y): wall to wall,
-    floor to the mean free-surface height (the highest grain top per d_eq-wide column,
-    averaged), as the paper's assembly porosity."""
+def assembly(rec: Recorder, side: float, width: float) -> tuple[float, float, np.ndarray]:
+    """(porosity, surface, grain tops) of the grains in the box of side (x) by width (y): wall
+    to wall, floor to the mean free-surface height (the highest grain top per d_eq-wide
+    column, averaged), as the paper's assembly porosity."""
     s, m = rec.sim.state, rec.sim.model
     x, q = np.asarray(s.x), np.asarray(s.q)
     sp, d = np.asarray(m.species), np.asarray(m.d_eq)
     top = analysis.tops(rec.shapes, sp, d, x, q)
     surface = analysis.surface_height(x, top, (0, 0), (side, width), D_EQ)
-    return analysis.porosity(rec.shapes, sp, d, x, q, (0, 0, 0), (side, width, surface)), surface
+    return analysis.porosity(rec.shapes, sp, d, x, q, (0, 0, 0), (side, width, surface)), surface, top
 
 
 def packed_metrics(rec: Recorder, side: float, width: float) -> dict:
@@ -63,8 +63,7 @@ def packed_metrics(rec: Recorder, side: float, width: float) -> dict:
     s, m = rec.sim.state, rec.sim.model
     x, q = np.asarray(s.x), np.asarray(s.q)
     sp, d = np.asarray(m.species), np.asarray(m.d_eq)
-    top = analysis.tops(rec.shapes, sp, d, x, q)
-    whole, surface = assembly(rec, side, width)
+    whole, surface, top = assembly(rec, side, width)
     inner = (D_EQ, D_EQ, D_EQ), (side - D_EQ, width - D_EQ, surface - 2 * D_EQ)
     c = rec.sim.contacts()
     ser = rec.arrays()

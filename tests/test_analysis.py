@@ -109,7 +109,7 @@ def test_a_packing_in_a_box_that_is_not_square_is_measured_over_side_by_width(tm
     with jax.enable_x64(True):
         sim, shapes = packing.build(cfg, "exact")
         rec = Recorder(sim, shapes, tmp_path, cfg, every=1)
-        phi, surface = packing.assembly(rec, cfg["side"], cfg["width"])
+        phi, surface, _ = packing.assembly(rec, cfg["side"], cfg["width"])
         s, m = sim.state, sim.model
         solid = analysis.solid_volume_in_box(shapes, np.asarray(m.species), np.asarray(m.d_eq),
                                              np.asarray(s.x), np.asarray(s.q),

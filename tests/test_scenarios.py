@@ -75,7 +75,8 @@ def test_column_collapse_gives_a_repose_angle(runs):
     _, m = runs["column_collapse"]
     assert 15.0 <= m["repose_angle_deg"] <= 35.0
     assert m["run_out"] > 0.5 * m["side"] and m["height"] < 0.8 * m["height_initial"]
-    # the column before the gate opens, over its whole 0.04 x 0.1 m box (not side x side)
+    # the column before the gate opens, over its 0.04 x 0.1 m box (a range check; the box's
+    # shape is tested in test_analysis)
     assert 0.35 <= m["porosity_initial"] <= 0.55
 
 
