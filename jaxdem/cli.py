@@ -239,7 +239,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise ValueError(f"{ds.path} holds {ds.kind} samples, not {args.kind}: pass --kind {ds.kind}")
     out = Path(args.out)
     bundle = ContactNets.load(out) if (out / "meta.json").exists() else None
-    if bundle is not None and bundle.pair_key() != ds.pair_key():
+    if bundle is not None and not bundle.fits(ds):
         raise ValueError(f"{out} holds nets for shapes {bundle.pair_key()}, the data is for "
                          f"{ds.pair_key()}: choose another --out")
     reg_w = args.reg_width or (128 if args.kind == "pp" else 64)
@@ -301,8 +301,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     report = {}
     for d in args.data:
         ds = load_dataset(d)
-        if (ds.meta["shape_hash"] != nets.shape_hash
-                or (ds.kind == "pp" and ds.pair_key() != nets.pair_key())):
+        if not nets.fits(ds):
             raise ValueError(f"{d} was made for shapes {ds.pair_key()}, the nets for "
                              f"{nets.pair_key()}: evaluate on data of the same shapes")
         net = nets._net(ds.kind)

@@ -11,7 +11,9 @@ import numpy as np
 import pytest
 
 from jaxdem.cli import main
-from jaxdem.data import SAMPLER_VERSION, load_dataset, pb_bounds, pp_bounds, sample_pp
+from jaxdem.data import (SAMPLER_VERSION, generate_dataset, load_dataset, pb_bounds, pp_bounds,
+                         sample_pp)
+from jaxdem.data.dataset import shard_path
 from jaxdem.data.sampling import shard_rng
 from jaxdem.shapes import sand
 
@@ -98,6 +100,22 @@ def test_killed_run_resumes_to_the_uninterrupted_result(tmp_path):
     for k in ("volume", "S", "G", "point"):
         np.testing.assert_array_equal(a.outputs[k], b.outputs[k])
     assert not list(cut.glob(".*tmp*"))
+
+
+def test_a_dataset_resumes_with_its_stored_mesh_when_the_shape_is_rebuilt(tmp_path, rebuilt):
+    """A resume under another numpy/trimesh (shape hash flipped by rounding noise) carries on with
+    the mesh the samples were made with; a really different mesh is still refused."""
+    s = sand(400, seed=0)
+    kw = dict(workers=1, shard_size=100, progress=False)
+    generate_dataset(s, "pb", 200, 3, tmp_path, **kw)
+    first = load_dataset(tmp_path)
+    shard_path(tmp_path, 1).unlink()
+    generate_dataset(rebuilt(s), "pb", 200, 3, tmp_path, **kw)
+    again = load_dataset(tmp_path)
+    assert again.meta["shape_hash"] == s.hash and again.shape.hash == s.hash
+    np.testing.assert_array_equal(again.outputs["volume"], first.outputs["volume"])
+    with pytest.raises(ValueError, match="differs in shape_hash"):
+        generate_dataset(rebuilt(s, shift=1e-6), "pb", 200, 3, tmp_path, **kw)
 
 
 def _err(capsys, argv):

@@ -39,7 +39,7 @@ def test_shipped_nets_match_the_library_shape(name):
     nets = pretrained(name)
     shape = SHAPES[name]()
     nets.check_shape(shape)
-    assert nets.shape.hash == shape.hash and set(nets.nets) == {"pp", "pb"}
+    assert nets.shape.same_mesh(shape) and set(nets.nets) == {"pp", "pb"}
     meta = nets.meta
     assert meta["recipe"]["script"] == f"python training/pretrained.py {name}"
     assert meta["training"]["pp"]["data"]["samples"] >= 1_000_000
@@ -69,6 +69,7 @@ def test_shipped_nets_accuracy_on_fresh_data(name, fresh):
 
     nets = pretrained(name)
     for ds in fresh[name.split("-")[0]]:
+        assert nets.fits(ds)  # data of the library shape, as `jaxdem evaluate` checks
         net = nets.nets[ds.kind]
         m = evaluate_potential(net, ds) if isinstance(net, PotentialNet) else evaluate(net, ds)
         acc, mae = FLOORS[name][ds.kind]
@@ -116,3 +117,17 @@ def test_shipped_nets_are_found_by_shape():
 
     assert [pretrained_for(make()) for make in SHAPES.values()] == ["sphere", "sand", "bolt", "sand", "sand"]
     assert pretrained_for(sand(400, seed=1)) is None  # another grain: no nets
+
+
+def test_shipped_nets_accept_their_mesh_rebuilt_with_rounding_noise(rebuilt):
+    """CI, 2026-12-16: a fresh install rebuilt the library bolt with 1e-12 of noise, its hash
+    changed and the shipped bolt nets were refused. Meshes, not hashes, decide."""
+    from jaxdem.nets.bundle import pretrained_for
+
+    nets = pretrained("bolt")
+    near, far = rebuilt(nets.shape), rebuilt(nets.shape, shift=1e-6)
+    nets.check_shape(near)
+    assert pretrained_for(near) == "bolt" and nets.matches(near, near, 1.0)
+    with pytest.raises(ValueError, match="nets were trained for shape"):
+        nets.check_shape(far)
+    assert pretrained_for(far) is None and not nets.matches(far, far, 1.0)

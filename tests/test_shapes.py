@@ -92,7 +92,7 @@ def test_canonical_frame_is_pose_and_scale_invariant():
     moved = 0.037 * s.vertices @ r.T + np.array([1.0, -2.0, 0.5])
     back = Shape.from_mesh(moved, s.faces, name="sand")
     assert np.allclose(back.vertices, s.vertices, atol=1e-9)
-    assert back.hash == s.hash
+    assert back.same_mesh(s)  # the hash may differ: rounding noise, see below
     assert back.params["source_d_eq"] == pytest.approx(0.037, rel=1e-9)
 
 
@@ -103,6 +103,15 @@ def test_hash_is_stable_and_discriminating(tmp_path):
     assert sand(400, seed=4).hash != a.hash
     a.save(tmp_path / "a.npz")
     assert Shape.load(tmp_path / "a.npz").hash == a.hash
+
+
+def test_a_mesh_rebuilt_with_rounding_noise_is_the_same_mesh(rebuilt):
+    """Another numpy or trimesh rebuilds a library shape with ~1e-12 of noise, which flipped the
+    bolt's hash in CI (2026-12-16). `same_mesh` is the identity; the hash is only a cache key."""
+    s = sand(400, seed=0)
+    near, far = rebuilt(s), rebuilt(s, shift=1e-6)
+    assert near.same_mesh(s) and s.same_mesh(near)
+    assert not far.same_mesh(s) and not sand(400, seed=4).same_mesh(s)
 
 
 @pytest.mark.parametrize("ext", ["stl", "obj", "ply"])

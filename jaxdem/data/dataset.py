@@ -139,6 +139,15 @@ _IDENTITY_KEYS = ("format", "kind", "seed", "shard_size", "sampler_version", "sh
 GUIDED_VERSION = f"{SAMPLER_VERSION}+boundary-guided/v1"
 
 
+def _stored(path: Path, shape: Shape) -> Shape:
+    """The mesh stored at `path` if it is `shape` up to rounding noise, else `shape`."""
+    if path.is_file():
+        kept = Shape.load(path)
+        if kept.same_mesh(shape):
+            return kept
+    return shape
+
+
 def generate_dataset(shape: Shape, kind: str, samples: int, seed: int, out: str | Path,
                      workers: int | None = None, shard_size: int = 5000,
                      progress: bool = True, guide=None, band: float = 0.02,
@@ -157,15 +166,19 @@ def generate_dataset(shape: Shape, kind: str, samples: int, seed: int, out: str 
         raise ValueError(f"scale_b = d_B / d_A must be positive, got {scale_b}")
     if kind == "pb" and (shape_b is not None or scale_b != 1.0):
         raise ValueError("a second shape or size applies to pair (pp) data only: a wall has neither")
-    if shape_b is not None and shape_b.hash == shape.hash:
+    if shape_b is not None and shape_b.same_mesh(shape):
         shape_b = None  # one shape at two sizes
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     if guide is not None:
         guide.check_pair(shape, shape_b, scale_b)
     guide_id = None if guide is None else {"nets": guide.digest(), "band": float(band)}
-    meta = _meta(shape, kind, samples, seed, shard_size, guide_id, shape_b, scale_b)
     old = out / "meta.json"
+    if old.exists():  # resume with the meshes the samples were made with (a rebuilt shape may
+        # differ by rounding noise, see Shape.same_mesh)
+        shape = _stored(out / "shape.npz", shape)
+        shape_b = None if shape_b is None else _stored(out / "shape_b.npz", shape_b)
+    meta = _meta(shape, kind, samples, seed, shard_size, guide_id, shape_b, scale_b)
     if old.exists():
         prev = {"shape_b_hash": None, "scale_b": 1.0, **json.loads(old.read_text())}
         diff = [k for k in _IDENTITY_KEYS if prev.get(k) != meta[k]]
@@ -244,6 +257,13 @@ class Dataset:
         return (self.meta["shape_hash"], self.meta.get("shape_b_hash") or self.meta["shape_hash"],
                 self.scale_b)
 
+    def same_shapes(self, other: "Dataset") -> bool:
+        """Same kind, meshes (`Shape.same_mesh`) and size ratio: the two may be combined."""
+        a, b = self.shape, other.shape
+        return (self.kind == other.kind and a.same_mesh(b)
+                and (self.shape_b or a).same_mesh(other.shape_b or b)
+                and abs(self.scale_b - other.scale_b) <= 1e-6 * self.scale_b)
+
     def __len__(self) -> int:
         return len(self.inputs)
 
@@ -277,7 +297,7 @@ def concat_datasets(datasets: list[Dataset]) -> Dataset:
     boundary-guided); meta is the first's, with `parts` describing each."""
     first = datasets[0]
     for d in datasets[1:]:
-        if (d.kind, d.pair_key()) != (first.kind, first.pair_key()):
+        if not d.same_shapes(first):
             raise ValueError(f"{d.path} holds {d.kind} data for shapes {d.pair_key()}, "
                              f"{first.path} {first.kind} for {first.pair_key()}: "
                              "combine only datasets of one shape (pair, size ratio) and kind")

@@ -717,7 +717,7 @@ def _shape_nets(shape: Shape, nets):
         raise ValueError("nets= must be a ContactNets bundle or a list of them")
     own = [x for x in given if not x.is_pair]
     for x in own:
-        if x.shape_hash == shape.hash:
+        if x.shape.same_mesh(shape):
             return x
     if own and len(given) == 1:
         own[0].check_shape(shape)  # names both hashes

@@ -60,9 +60,17 @@ class ContactNets:
         return (self.shape.hash, (self.shape_b or self.shape).hash, float(self.scale_b))
 
     def matches(self, shape_a: Shape, shape_b: Shape, scale_b: float) -> bool:
-        """Whether the pp nets apply to object shape_a against cue shape_b of size ratio scale_b."""
-        return (self.pair_key()[:2] == (shape_a.hash, shape_b.hash)
+        """Whether the pp nets apply to object shape_a against cue shape_b of size ratio scale_b
+        (meshes compared by `Shape.same_mesh`, so rounding noise of a rebuilt shape is no miss)."""
+        return (self.shape.same_mesh(shape_a) and (self.shape_b or self.shape).same_mesh(shape_b)
                 and abs(self.scale_b - scale_b) <= 1e-6 * scale_b)
+
+    def fits(self, data: Any) -> bool:
+        """Whether a dataset (`jaxdem.data.Dataset`) was made for these nets' shapes."""
+        if not self.shape.same_mesh(data.shape):
+            return False
+        return data.kind != "pp" or self.matches(data.shape, data.shape_b or data.shape,
+                                                 data.scale_b)
 
     def check_pair(self, shape_a: Shape, shape_b: Shape | None, scale_b: float) -> None:
         if not self.matches(shape_a, shape_b or shape_a, scale_b):
@@ -104,7 +112,7 @@ class ContactNets:
         return h.hexdigest()[:16]
 
     def check_shape(self, shape: Shape) -> None:
-        if shape.hash != self.shape_hash:
+        if not self.shape.same_mesh(shape):
             raise ValueError(f"nets were trained for shape {self.shape_hash}, not {shape.hash} "
                              f"({shape.name}): train nets for this shape or load the matching ones")
 
@@ -175,14 +183,22 @@ def available_pretrained() -> list[str]:
     return sorted(p.name for p in PRETRAINED_DIR.glob("*") if (p / "meta.json").is_file())
 
 
+def _shipped_shapes(name: str) -> tuple[dict[str, Any], Shape, Shape]:
+    """(meta, shape A, shape B) of shipped nets, from their stored meshes (B is A unless pair)."""
+    d = PRETRAINED_DIR / name
+    meta = json.loads((d / "meta.json").read_text())
+    a = Shape.load(d / "shape.npz")
+    return meta, a, Shape.load(d / "shape_b.npz") if meta.get("shape_b_hash") else a
+
+
 def pretrained_for(shape: Shape) -> str | None:
-    """Name of the shipped regressor nets trained for this mesh (matched by content hash), if
-    any; potential nets are chosen by name."""
+    """Name of the shipped regressor nets trained for this mesh (`Shape.same_mesh`), if any;
+    potential nets are chosen by name."""
     for name in available_pretrained():
-        meta = json.loads((PRETRAINED_DIR / name / "meta.json").read_text())
-        if meta["shape_hash"] == shape.hash and not meta.get("shape_b_hash") \
-                and meta.get("scale_b", 1.0) == 1.0 \
-                and meta["kinds"].get("pp", {}).get("net") != "potential":  # by name only
+        meta, a, _ = _shipped_shapes(name)
+        if not meta.get("shape_b_hash") and meta.get("scale_b", 1.0) == 1.0 \
+                and meta["kinds"].get("pp", {}).get("net") != "potential" \
+                and a.same_mesh(shape):  # potential nets by name only
             return name
     return None
 
@@ -191,12 +207,12 @@ def pretrained_pair(shape_a: Shape, shape_b: Shape, scale_b: float) -> tuple[str
     """(name, reversed) of shipped pair nets for object shape_a against cue shape_b at size ratio
     scale_b; reversed: they were trained with the roles swapped (B the object, ratio 1/scale_b)."""
     for name in available_pretrained():
-        meta = json.loads((PRETRAINED_DIR / name / "meta.json").read_text())
-        key = (meta["shape_hash"], meta.get("shape_b_hash") or meta["shape_hash"],
-               float(meta.get("scale_b", 1.0)))
+        meta, na, nb = _shipped_shapes(name)
+        ns = float(meta.get("scale_b", 1.0))
         for rev, (a, b, s) in ((False, (shape_a, shape_b, scale_b)),
                                (True, (shape_b, shape_a, 1.0 / scale_b))):
-            if key[:2] == (a.hash, b.hash) and abs(key[2] - s) <= 1e-6 * s and "pp" in meta["kinds"]:
+            if "pp" in meta["kinds"] and abs(ns - s) <= 1e-6 * s \
+                    and na.same_mesh(a) and nb.same_mesh(b):
                 return name, rev
     return None
 

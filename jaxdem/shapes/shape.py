@@ -50,6 +50,9 @@ def _winding_number_at_origin(v: NDArray, f: NDArray) -> float:
     return float(2.0 * np.arctan2(num, den).sum() / (4.0 * np.pi))
 
 
+MESH_ATOL = 1e-9  # vertex tolerance of `Shape.same_mesh`, in d_eq
+
+
 @dataclass(frozen=True, eq=False)
 class Shape:
     """A canonical particle shape. Build with `Shape.from_mesh`, `Shape.from_file` or the library."""
@@ -137,6 +140,17 @@ class Shape:
         h.update(np.round(self.vertices, 9).astype("<f8").tobytes())
         h.update(self.faces.astype("<i8").tobytes())
         return h.hexdigest()[:16]
+
+    def same_mesh(self, other: "Shape", atol: float = MESH_ATOL) -> bool:
+        """Same faces and vertices within `atol` (canonical frame, d_eq = 1).
+
+        The identity to check nets and data against: a library shape rebuilt under another
+        numpy or trimesh carries about 1e-12 of rounding noise, which can flip the hash (it rounds
+        to 1e-9) but is far below anything the contact geometry resolves."""
+        return other.hash == self.hash or (
+            self.faces.shape == other.faces.shape and self.vertices.shape == other.vertices.shape
+            and bool(np.array_equal(self.faces, other.faces))
+            and bool(np.abs(self.vertices - other.vertices).max() <= atol))
 
     def edge_lengths(self) -> NDArray[np.float64]:
         return np.asarray(self.mesh.edges_unique_length, float)
