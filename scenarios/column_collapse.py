@@ -3,7 +3,8 @@ lateral wall (x+) is removed and the grains run out along x between the remainin
 Paper: a 0.1 x 0.1 x 0.2 m column of sand grains (about 2400 of d_eq 0.01 m), 5 s. Measured:
 angle of repose from a line fitted to the free surface, run-out and final height. The column
 is packed in the run (`duration`) or taken from a finished packing run of the same scene
-(`--set packing=DIR`: the paper preset's column is the paper packing)."""
+(`--set packing=DIR`: the paper preset's column is the paper packing; the collapse then runs
+with its own mu, wall_mu and kt, so one packing serves a study of the contact law)."""
 
 from __future__ import annotations
 
@@ -15,13 +16,13 @@ import numpy as np
 from jaxdem import analysis
 
 from . import packing
-from .common import Recorder, config, contact_summary, plot_series, save_figure, write_metrics
+from .common import MATERIAL, Recorder, config, contact_summary, plot_series, save_figure, write_metrics
 
 PRESETS = {
     "paper": {"n": 2400, "side": 0.1, "duration": 2.0, "collapse": 5.0, "dt": 1e-5, "every": 1000,
-              "vtk_every": 25, "nets": "sand", "packing": None},
+              "vtk_every": 25, "nets": "sand", "packing": None, **MATERIAL},
     "quick": {"n": 250, "side": 0.04, "width": 0.1, "duration": 0.6, "collapse": 0.8, "dt": 2e-5,
-              "every": 500, "vtk_every": 10, "nets": "sand-fast", "packing": None},
+              "every": 500, "vtk_every": 10, "nets": "sand-fast", "packing": None, **MATERIAL},
 }
 GATE = 1  # the box's wall order is x-, x+, y-, y+, floor
 

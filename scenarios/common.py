@@ -28,6 +28,9 @@ RHO = 2650.0
 # as N/m^3 in this code's law (dF_t = -k_t A v_t dt) it gives springs of 0.1-3 N/m (areas of
 # 1e-6 to 3e-5 m^2), so soft that friction never mobilises (README, "Note on the paper's k_t").
 KT = 3e9
+# The contact law's settings a packing or collapse may change (`--set mu=0.5`): the paper's
+# friction 0.3 between grains and against the walls (wall_mu None: mu), and KT.
+MATERIAL = {"mu": 0.3, "wall_mu": None, "kt": KT}
 
 
 def lattice(n: int, lo, hi, spacing: float, rng: np.random.Generator, jitter: float = 0.05) -> np.ndarray:

@@ -14,21 +14,22 @@ import numpy as np
 from jaxdem import analysis
 from jaxdem.shapes import sand
 
-from .common import KT, Recorder, config, contact_summary, lattice, plot_force_distribution, plot_rose, \
+from .common import MATERIAL, Recorder, config, contact_summary, lattice, plot_force_distribution, plot_rose, \
     plot_series, presize, random_orientations, scenario_nets, write_metrics
 
 PRESETS = {
     "paper": {"n": 2400, "side": 0.1, "duration": 2.0, "dt": 1e-5, "every": 1000, "vtk_every": 10,
-              "nets": "sand"},
+              "nets": "sand", **MATERIAL},
     "quick": {"n": 200, "side": 0.06, "duration": 0.7, "dt": 2e-5, "every": 500, "vtk_every": 10,
-              "nets": "sand-fast"},
+              "nets": "sand-fast", **MATERIAL},
 }
 D_EQ = 0.01
 
 
 def build(cfg: dict, backend: str, nets=None):
     """The Simulation of a packing: grains on a lattice above the floor of an open box of
-    cfg["side"] (x) by cfg.get("width", side) (y)."""
+    cfg["side"] (x) by cfg.get("width", side) (y), of the friction and tangential stiffness
+    cfg["mu"], cfg["wall_mu"] (None: mu) and cfg["kt"] (MATERIAL: the paper's)."""
     from jaxdem.engine.scene import Scene, Simulation
 
     shape = sand(400)
@@ -36,7 +37,7 @@ def build(cfg: dict, backend: str, nets=None):
     spacing = 2.05 * shape.r_bound * D_EQ
     side, width = cfg["side"], cfg.get("width", cfg["side"])  # x and y extents of the box
     x = lattice(cfg["n"], (0, 0, 0), (side, width, 0), spacing, rng)
-    scene = Scene(gravity=(0, 0, -9.81), kt=KT)
+    scene = Scene(gravity=(0, 0, -9.81), mu=cfg["mu"], wall_mu=cfg["wall_mu"], kt=cfg["kt"])
     scene.add_box((0, 0, 0), (side, width, 10 * max(side, width)))
     scene.add_particles(shape, D_EQ, x, random_orientations(cfg["n"], rng))
     sim = Simulation(scene, dt=cfg["dt"], backend=backend, nets=scenario_nets(cfg, backend, nets))

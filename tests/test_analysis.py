@@ -105,7 +105,7 @@ def test_a_packing_in_a_box_that_is_not_square_is_measured_over_side_by_width(tm
     from scenarios import packing
     from scenarios.common import Recorder
 
-    cfg = {"n": 12, "side": 0.04, "width": 0.02, "seed": 0, "dt": 2e-5}
+    cfg = {**packing.PRESETS["quick"], "n": 12, "side": 0.04, "width": 0.02, "seed": 0}
     with jax.enable_x64(True):
         sim, shapes = packing.build(cfg, "exact")
         rec = Recorder(sim, shapes, tmp_path, cfg, every=1)

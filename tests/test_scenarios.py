@@ -151,3 +151,21 @@ def test_the_triaxial_lattice_fills_its_box(n, aspect):
     layers = np.ceil(n / k ** 2)
     assert len(np.unique(np.floor(x[:, 2] / spacing))) == layers
     assert x[:, 2].max() < layers * spacing and x[:, :2].max() < k * spacing
+
+
+def test_the_collapse_runs_with_its_own_contact_law_settings():
+    """`--set mu= / wall_mu= / kt=` reach the model; wall_mu defaults to mu, kt to KT."""
+    from scenarios import column_collapse, packing
+    from scenarios.common import KT, config
+
+    def model(**over):
+        cfg = config(column_collapse.PRESETS, "quick", "exact", None, seed=0,
+                     overrides={"n": 8, **over})
+        return packing.build(cfg, "exact")[0].model
+
+    m = model(mu=0.6, wall_mu=0.0, kt=3e7)
+    assert (float(m.mu), float(m.wall_mu), float(m.kt)) == (0.6, 0.0, 3e7)
+    m = model(mu=0.5)
+    assert (float(m.mu), float(m.wall_mu), float(m.kt)) == (0.5, 0.5, KT)
+    with pytest.raises(ValueError, match="unknown setting"):
+        model(friction=0.5)

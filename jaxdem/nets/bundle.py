@@ -67,10 +67,10 @@ class ContactNets:
 
     def fits(self, data: Any) -> bool:
         """Whether a dataset (`jaxdem.data.Dataset`) was made for these nets' shapes."""
-        if not self.shape.same_mesh(data.shape):
-            return False
-        return data.kind != "pp" or self.matches(data.shape, data.shape_b or data.shape,
-                                                 data.scale_b)
+        a = data.shape
+        if data.kind == "pp":
+            return self.matches(a, data.shape_b or a, data.scale_b)
+        return self.shape.same_mesh(a)
 
     def check_pair(self, shape_a: Shape, shape_b: Shape | None, scale_b: float) -> None:
         if not self.matches(shape_a, shape_b or shape_a, scale_b):
