@@ -29,7 +29,7 @@ RHO = 2650.0
 # 1e-6 to 3e-5 m^2), so soft that friction never mobilises (README, "Note on the paper's k_t").
 KT = 3e9
 # The contact law's settings a packing or collapse may change (`--set mu=0.5`): the paper's
-# friction 0.3 between grains and against the walls (wall_mu None: mu), and KT.
+# friction 0.3 between grains and against the walls (wall_mu None: mu; a list: one per wall), KT.
 MATERIAL = {"mu": 0.3, "wall_mu": None, "kt": KT}
 
 

@@ -218,6 +218,30 @@ def test_grain_on_a_gentle_incline_holds(settled_grain):
     assert abs(float(sim.state.x[0, 0] - settled_grain.state.x[0, 0])) < 1e-2 * D
 
 
+def test_friction_can_be_set_per_wall(settled_grain):
+    """wall_mu given per wall acts on that wall: on the 5 deg incline the grain slides on a
+    frictionless floor (x = g sin 5 deg t^2 / 2 = 0.43 d_eq in 0.1 s) and holds on a frictional
+    one, whatever the friction of a wall it does not touch (a swapped index would swap the two)."""
+    th = np.radians(5)
+    moved = []
+    for mus in ([0.0, 0.3], [0.3, 0.0]):  # floor, far wall
+        sc = Scene(damping=0.0, kt=1e9, mu=0.3, wall_mu=mus,
+                   gravity=(9.81 * np.sin(th), 0, -9.81 * np.cos(th)))
+        sc.add_particles(sand(400), D, np.asarray(settled_grain.state.x),
+                         np.asarray(settled_grain.state.q))
+        sc.add_wall((0, 0, 0), (0, 0, 1))
+        sc.add_wall((-0.5, 0, 0), (1, 0, 0))
+        sim = Simulation(sc, dt=1e-5)  # the settled pose, at rest, springs unloaded
+        sim.run(10_000, chunk=10_000)
+        moved.append(float(sim.state.x[0, 0] - settled_grain.state.x[0, 0]) / D)
+    assert moved[0] == pytest.approx(0.43, rel=0.1) and abs(moved[1]) < 1e-2
+    sc = Scene(wall_mu=[0.3, 0.3, 0.3])
+    sc.add_particles(sand(400), D, [[0, 0, D]])
+    sc.add_wall((0, 0, 0), (0, 0, 1))
+    with pytest.raises(ValueError, match="one per wall"):
+        Simulation(sc, dt=1e-5)
+
+
 def test_neural_and_exact_agree_on_a_two_grain_collision():
     """Two sand grains, frictionless and undamped: both backends conserve momentum to
     round-off; exact conserves energy to 1e-4, neural within 2 %; the rebounds agree."""

@@ -45,7 +45,7 @@ class Model:
     kn: Array  # N/m^5: F = kn V A
     kt: Array  # N/m^3: dF_t = -kt A v_t dt
     mu: Array  # particle-particle friction coefficient
-    wall_mu: Array  # particle-wall friction coefficient
+    wall_mu: Array  # particle-wall friction coefficient: () or (W,), one per wall
     damping: Array  # local (Cundall) damping coefficient c
     gravity: Array  # (3,)
     dt: Array

@@ -21,6 +21,7 @@ import math
 import time
 import warnings
 from dataclasses import dataclass, field, replace
+from typing import Sequence
 
 import jax
 import jax.numpy as jnp
@@ -53,7 +54,9 @@ class Scene:
     kt: float = 1e5
     mu: float = 0.3
     damping: float = 0.7
-    wall_mu: float | None = None  # particle-wall friction (None: mu); 0 for membrane-like walls
+    # particle-wall friction (None: mu), one value or one per wall in the order they were added;
+    # 0 for membrane-like walls
+    wall_mu: float | Sequence[float] | None = None
     groups: list = field(default_factory=list)
     walls: list = field(default_factory=list)
 
@@ -263,7 +266,8 @@ class Simulation:
         model = Model(species=jnp.asarray(rep(group_species), jnp.int32), mass=f(mass),
                       inertia=f(inertia), d_eq=f(d_eq), r_bound=f(r_bound), r_trained=f(r_trained),
                       kn=f(scene.kn), kt=f(scene.kt), mu=f(scene.mu),
-                      wall_mu=f(scene.mu if scene.wall_mu is None else scene.wall_mu),
+                      wall_mu=f(_wall_mu(scene.mu if scene.wall_mu is None else scene.wall_mu,
+                                         len(walls))),
                       damping=f(scene.damping),
                       gravity=f(scene.gravity), dt=f(dt), wall_normal=wall_n,
                       servo_stress=f(servo[:, 0]), servo_area=f(servo[:, 1]),
@@ -496,10 +500,13 @@ class Simulation:
                                      servo_gain=m.servo_gain.at[k].set(gain))
 
     def set_material(self, mu: float | None = None, damping: float | None = None,
-                     wall_mu: float | None = None) -> None:
+                     wall_mu: float | Sequence[float] | None = None) -> None:
         """Change friction or local damping between stages (no recompile), e.g. a dense triaxial
         specimen packed frictionless and sheared at mu = 0.3; springs above the new cap are
-        clipped at the next step."""
+        clipped at the next step. `wall_mu`: one value, or one per wall (a recompile if the
+        shape changes)."""
+        if wall_mu is not None:
+            wall_mu = _wall_mu(wall_mu, self.model.n_walls)
         with jax.enable_x64(self.dtype == jnp.float64):
             kw = {k: jnp.asarray(v, self.dtype) for k, v in
                   (("mu", mu), ("damping", damping), ("wall_mu", wall_mu)) if v is not None}
@@ -597,6 +604,15 @@ class Simulation:
             f"against the estimated critical {critical_dt(self.model):.3g} s, a too stiff kn "
             f"({float(self.model.kn):g}), or overlapping initial positions")
 
+
+
+def _wall_mu(mu, n_walls: int) -> np.ndarray:
+    """Particle-wall friction: a scalar, or one coefficient per wall; each >= 0."""
+    m = np.asarray(mu, float)
+    if m.ndim > 1 or (m.ndim == 1 and len(m) != n_walls) or not np.all(m >= 0):
+        raise ValueError(f"wall_mu={mu!r}: give one friction coefficient >= 0, or one per wall "
+                         f"({n_walls} here, in the order they were added)")
+    return m
 
 def _check_inside_walls(x: np.ndarray, walls: list) -> None:
     """Every centre on the domain side of every wall: a grain that starts behind a wall plane

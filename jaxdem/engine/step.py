@@ -253,8 +253,8 @@ def wall_forces(model: Model, state: State, omega: Array, caps):
     r = point - state.x[p]
     v_rel = state.v[p] + jnp.cross(omega[p], r) - state.wall_v[k]
     v_t = v_rel - jnp.sum(v_rel * nrm, -1, keepdims=True) * nrm
-    ft = jnp.where(live[:, None], tangential(state.hist_w[p, k], nrm, v_t, area, fn, model,
-                                                model.wall_mu), 0.0)
+    mu = jnp.broadcast_to(model.wall_mu, (w,))[k]  # one coefficient, or one per wall
+    ft = jnp.where(live[:, None], tangential(state.hist_w[p, k], nrm, v_t, area, fn, model, mu), 0.0)
     f = -fn[:, None] * nrm + ft  # on the particle
     force = jnp.zeros((n, 3), f.dtype).at[p].add(f)
     torque = jnp.zeros((n, 3), f.dtype).at[p].add(jnp.cross(r, f))
