@@ -75,8 +75,9 @@ def retabled(nets, shape):
 
 def cundall(backend: str, n: int = 2400, vertices: int = 400, steps: int = 100,
             threads: int | None = None, nets: str | None = None, d_eq: float = 0.01,
-            side: float = 0.1, dt: float = 1e-5) -> dict:
-    """Build, compile, then time `steps` steps in one chunk; returns the figures."""
+            side: float = 0.1, dt: float = 1e-5, repeats: int = 1) -> dict:
+    """Build, compile, then time `steps` steps in one chunk `repeats` times (the median counts:
+    a few timed steps on shared cores are noisy); returns the figures."""
     import jax
     import numpy as np
 
@@ -85,11 +86,14 @@ def cundall(backend: str, n: int = 2400, vertices: int = 400, steps: int = 100,
                             nets=nets, d_eq=d_eq, side=side)
     build = time.perf_counter() - t0
     compile_s = sim.compile(steps)
-    t0 = time.perf_counter()
-    out = sim.run(steps, chunk=steps)
-    jax.block_until_ready(sim.state.x)
-    seconds = time.perf_counter() - t0
-    return {"backend": backend, "nets": (nets or "sand") if backend == "neural" else None, "n": n, "vertices": vertices, "steps": steps,
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = sim.run(steps, chunk=steps)
+        jax.block_until_ready(sim.state.x)
+        times.append(time.perf_counter() - t0)
+    seconds = float(np.median(times))
+    return {"backend": backend, "repeats": repeats, "seconds_all": times, "nets": (nets or "sand") if backend == "neural" else None, "n": n, "vertices": vertices, "steps": steps,
             "threads": threads or len(os.sched_getaffinity(0)), "seconds": seconds,
             "cundall": steps * n / seconds, "compile_seconds": compile_s,
             "build_seconds": build, "dt": float(sim.model.dt), "d_eq": d_eq, "side": side,

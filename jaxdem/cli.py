@@ -149,6 +149,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--vertices", type=_positive("--vertices"), default=400)
     b.add_argument("--steps", type=_positive("--steps"), default=None,
                    help="steps timed (cundall, default 100) or differentiated (gradients, 1000)")
+    b.add_argument("--repeats", type=_positive("--repeats"), default=1,
+                   help="cundall: time the steps this many times and report the median")
     b.add_argument("--threads", type=_positive("--threads"), default=None,
                    help="cores to use (default: all); the exact backend's worker processes too")
     b.add_argument("--nets", default=None, help="neural: a nets directory or shipped name (default sand)")
@@ -175,7 +177,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.backend == "sphere":
         raise ValueError("bench cundall measures sand grains: --backend neural or exact")
     m = cundall(args.backend, n=args.n, vertices=args.vertices, steps=args.steps or 100,
-                threads=args.threads, nets=args.nets, d_eq=args.d_eq, side=args.side, dt=args.dt)
+                threads=args.threads, nets=args.nets, d_eq=args.d_eq, side=args.side, dt=args.dt,
+                repeats=args.repeats)
     return _report(args, m, lambda: (
         f"{m['backend']}: {m['n']} grains x {m['steps']} steps in {m['seconds']:.2f} s "
         f"(compile {m['compile_seconds']:.1f} s) on {m['threads']} threads: Cundall number "

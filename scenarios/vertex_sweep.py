@@ -24,9 +24,12 @@ from .common import config, save_figure, write_metrics
 
 PRESETS = {
     "paper": {"n": 512, "d_eq": 0.1, "side": 1.0, "dt": 1e-4, "vertices": [200, 500, 1000, 2000, 5000],
-              "steps": {"neural": 200, "exact": 5}, "threads": 1},
-    "quick": {"n": 60, "d_eq": 0.01, "side": 0.04, "dt": 1e-5, "vertices": [200, 500],
-              "steps": {"neural": 50, "exact": 2}, "threads": 1},
+              "steps": {"neural": 200, "exact": 5}, "threads": 1, "repeats": 1},
+    # quick: 200 against 1000 vertices, not 500: at 500 the exact step costs only 1.7 times the
+    # 200-vertex one, within the noise of 2 timed steps on shared cores (a CI run, 2026-12-16);
+    # each figure is the median of 5 timings
+    "quick": {"n": 60, "d_eq": 0.01, "side": 0.04, "dt": 1e-5, "vertices": [200, 1000],
+              "steps": {"neural": 50, "exact": 2}, "threads": 1, "repeats": 5},
 }
 
 
@@ -34,7 +37,7 @@ def measure(backend: str, vertices: int, cfg: dict) -> dict:
     cmd = [sys.executable, "-m", "jaxdem.cli", "bench", "cundall", "--backend", backend,
            "--n", str(cfg["n"]), "--vertices", str(vertices), "--steps", str(cfg["steps"][backend]),
            "--threads", str(cfg["threads"]), "--d-eq", str(cfg["d_eq"]), "--side", str(cfg["side"]),
-           "--dt", str(cfg["dt"]), "--json"]
+           "--dt", str(cfg["dt"]), "--repeats", str(cfg["repeats"]), "--json"]
     res = subprocess.run(cmd, capture_output=True, text=True)
     if res.returncode:
         raise RuntimeError(f"{' '.join(cmd)} failed:\n{res.stderr[-2000:]}")
