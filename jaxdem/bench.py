@@ -93,8 +93,9 @@ def cundall(backend: str, n: int = 2400, vertices: int = 400, steps: int = 100,
         jax.block_until_ready(sim.state.x)
         times.append(time.perf_counter() - t0)
     seconds = float(np.median(times))
-    return {"backend": backend, "repeats": repeats, "seconds_all": times, "nets": (nets or "sand") if backend == "neural" else None, "n": n, "vertices": vertices, "steps": steps,
+    return {"backend": backend, "nets": (nets or "sand") if backend == "neural" else None, "n": n, "vertices": vertices, "steps": steps,
             "threads": threads or len(os.sched_getaffinity(0)), "seconds": seconds,
+            "repeats": repeats, "seconds_all": times,
             "cundall": steps * n / seconds, "compile_seconds": compile_s,
             "build_seconds": build, "dt": float(sim.model.dt), "d_eq": d_eq, "side": side,
             "contacts_per_particle": float(np.mean(out["contacts_pp"])) * 2 / n,
