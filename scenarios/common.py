@@ -78,14 +78,9 @@ def presize(sim, per_particle: float = 1.0) -> None:
     """Buffers and neighbour slots sized for a dense packing of sand grains (about 5 candidate
     pairs, 3.3 contacts and 0.5 wall contacts per grain, times per_particle) before the grains
     pack: each growth on the way would cost a recompile."""
-    from jaxdem.engine.scene import _bucket
-
     n = sim.model.n
-    sim.capacity = {"candidates": _bucket(int(6 * per_particle * n)),
-                    "contacts": _bucket(int(4 * per_particle * n)),
-                    "walls": _bucket(int(max(1.0, per_particle) * n))}
-    if sim.nbrs is not None:
-        sim.nbrs = sim.allocate_neighbours(sim.state.x, int(8 * per_particle * n))
+    sim.reserve(candidates=6 * per_particle * n, contacts=4 * per_particle * n,
+                walls=max(1.0, per_particle) * n, neighbour_slots=8 * per_particle * n)
 
 
 def random_orientations(n: int, rng: np.random.Generator) -> np.ndarray:

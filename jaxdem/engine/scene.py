@@ -310,6 +310,15 @@ class Simulation:
         """A neighbour list of positions x with at least `extra` spare pair slots."""
         return _allocate(self._nbr_fn, x - self.model.domain_lo, extra)
 
+    def reserve(self, candidates: int, contacts: int, walls: int, neighbour_slots: int = 0) -> None:
+        """Size the contact buffers (rounded up to the runner's buckets) and give the neighbour
+        list at least `neighbour_slots` spare pair slots now, before a run that will need them:
+        each growth during a run costs a rerun of its chunk and a recompile."""
+        self.capacity = {"candidates": _bucket(int(candidates)), "contacts": _bucket(int(contacts)),
+                         "walls": _bucket(int(walls))}
+        if self.nbrs is not None:
+            self.nbrs = self.allocate_neighbours(self.state.x, int(neighbour_slots))
+
     def _inside(self, x: np.ndarray) -> bool:
         return bool(np.all((x >= self.domain[0]) & (x < self.domain[1])))
 
