@@ -67,17 +67,19 @@ def profile(nets: str | None) -> dict:
     with jax.enable_x64(True):
         m, s, nb, caps = sim.model, sim.state, sim.nbrs, sim.caps
         omega = angular_velocity(s.q, s.pi, m.inertia)
-        net = nnx.merge(m.pp_static[1][0], m.pp_params[0])
+        kern = m.table.pair[0]
+        net = nnx.merge(getattr(kern, "primary", kern).graphdef, m.pp_params[0])
+        cap = dict(caps)
         i, j = nb.idx[0], nb.idx[1]
         ok = (i < m.n) & (j < m.n)
         i, j = jnp.where(ok, i, 0), jnp.where(ok, j, 0)
         cand = ok & (jnp.linalg.norm(s.x[j] - s.x[i], axis=-1) < m.r_bound[i] + m.r_bound[j])
-        _, at, _ = compact(cand, caps[0])
+        _, at, _ = compact(cand, cap["candidates"])
         rel, q_rel = relative_pose(s.x[i][at], s.q[i][at], s.x[j][at], s.q[j][at], m.d_eq[i][at])
         feats = net.features(jnp.concatenate([rel, q_rel], -1).astype(jnp.float32))
         steps = 50
         scan = jax.jit(lambda st, n_: jax.lax.scan(
-            lambda c, _: (step(m, *c, caps), None), (st, n_), None, length=steps)[0])
+            lambda c, _: (step(m, *c, caps)[:2], None), (st, n_), None, length=steps)[0])
         t = {
             "step, in a scan of 50 (per step)": _median_time(scan, s, nb, reps=5) / steps,
             "step, one jitted call": _median_time(jax.jit(lambda st, n_: step(m, st, n_, caps)), s, nb),
@@ -85,13 +87,13 @@ def profile(nets: str | None) -> dict:
             "neighbour list rebuild": _median_time(
                 jax.jit(lambda x, n_: n_.update(x - m.domain_lo + sim.skin)), s.x, nb),
             "evaluate (all forces)": _median_time(jax.jit(lambda st, n_: evaluate(m, st, n_, caps)), s, nb),
-            "pair forces": _median_time(jax.jit(lambda st, idx: pair_forces(m, st, idx, omega, caps)), s, nb.idx),
-            "wall forces": _median_time(jax.jit(lambda st: wall_forces(m, st, omega, caps)), s),
+            "pair forces": _median_time(jax.jit(lambda st, idx: pair_forces(m, st, idx, omega, cap)), s, nb.idx),
+            "wall forces": _median_time(jax.jit(lambda st: wall_forces(m, st, omega, cap)), s),
             "features (candidate buffer)": _median_time(jax.jit(lambda r, q: net.features(jnp.concatenate([r, q], -1).astype(jnp.float32))), rel, q_rel),
             "classifier (candidate buffer)": _median_time(jax.jit(lambda f: net.log_probs(f)), feats),
-            "regressor (contact buffer)": _median_time(jax.jit(lambda f: net.regress(f)), feats[: caps[1]]),
+            "regressor (contact buffer)": _median_time(jax.jit(lambda f: net.regress(f)), feats[: cap["contacts"]]),
         }
-    return {"seconds": t, "caps": caps, "neighbour_slots": int(nb.idx.shape[1]),
+    return {"seconds": t, "caps": cap, "neighbour_slots": int(nb.idx.shape[1]),
             "rebuilds_in_benchmark": "rare: the packing is at rest (rebuild when a grain moves skin/2)"}
 
 
@@ -165,7 +167,7 @@ def render(rows: list[dict], prof: dict) -> str:
               "Commands:", ""] + [f"    {r['command']}" for r in rows]
     for name, p in prof.items():
         lines += ["", f"### Where a neural step's time goes (nets {name}, 2 threads, medians)", "",
-                  f"Buffers: candidates {p['caps'][0]}, contacts {p['caps'][1]}, walls {p['caps'][2]}; "
+                  f"Buffers: candidates {p['caps']['candidates']}, contacts {p['caps']['contacts']}, walls {p['caps']['walls']}; "
                   f"{p['neighbour_slots']} neighbour slots. Rebuilds: {p['rebuilds_in_benchmark']}.", "",
                   "Each piece is one jitted call timed alone, so the pieces carry call overheads "
                   "and do not sum to the step inside a scan (the first row, the real cost).", "",

@@ -280,8 +280,8 @@ def test_step_vmaps_over_a_batch_of_scenes():
     stack = lambda *a: jax.numpy.stack(a)  # noqa: E731
     states = jax.tree.map(stack, *[s.state for s in sims])
     nbrs = jax.tree.map(stack, *[s.nbrs for s in sims])
-    batched = jax.jit(jax.vmap(lambda s, nb: step(model, s, nb), in_axes=(0, 0)))
-    single = jax.jit(lambda s, nb: step(model, s, nb))
+    batched = jax.jit(jax.vmap(lambda s, nb: step(model, s, nb)[:2], in_axes=(0, 0)))
+    single = jax.jit(lambda s, nb: step(model, s, nb)[:2])
     for _ in range(300):
         states, nbrs = batched(states, nbrs)
         for s in sims:

@@ -75,7 +75,7 @@ def _pair(nets: str, mu: float = 0.0):
 def test_potential_forces_are_minus_the_energy_gradient_and_balance():
     with jax.enable_x64(True):
         sim, model = _pair("sand-potential")
-        ev = jax.jit(lambda st: evaluate(model, st, sim.nbrs, sim.caps))
+        ev = jax.jit(lambda st: evaluate(model, st, sim.nbrs, sim.caps)[0])
         st = ev(sim.state)
         assert int(st.stats["contacts_pp"]) == 1
         x, q = np.asarray(st.x), np.asarray(st.q)
@@ -107,13 +107,13 @@ def test_swapping_the_grains_gives_the_same_forces():
     beyond the learned potential's own asymmetry, which it shows as equal and opposite forces."""
     with jax.enable_x64(True):
         sim, model = _pair("sand-potential")
-        st = jax.jit(lambda s: evaluate(model, s, sim.nbrs, sim.caps))(sim.state)
+        st = jax.jit(lambda s: evaluate(model, s, sim.nbrs, sim.caps)[0])(sim.state)
         s2 = sand(400)
         sc = Scene(gravity=(0.0, 0.0, 0.0), damping=0.0, mu=0.0, kt=3e9)
         sc.add_particles(s2, 0.01, np.asarray(st.x)[::-1], np.asarray(st.q)[::-1])
         sim2 = Simulation(sc, dt=1e-5, backend="neural", nets=pretrained("sand-potential"), fallback=None)
         m2 = cast_nets(sim2.model, jnp.float64)
-        st2 = jax.jit(lambda s: evaluate(m2, s, sim2.nbrs, sim2.caps))(sim2.state)
+        st2 = jax.jit(lambda s: evaluate(m2, s, sim2.nbrs, sim2.caps)[0])(sim2.state)
         # the object is always the lower index, so the swapped scene evaluates B's pose in A's
         # frame the other way round: forces agree to the net's asymmetry, a few per cent
         f1, f2 = np.asarray(st.force), np.asarray(st2.force)[::-1]

@@ -16,6 +16,10 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from ..contact.kernels import buffer_name
+from ..contact.table import Table
+from .law import DEFAULT as LAW
+
 Array = jax.Array
 
 
@@ -33,8 +37,8 @@ def _pytree(data: tuple[str, ...]):
                "pb_params"))
 @dataclass(frozen=True)
 class Model:
-    """Static scene description; `pp_backend` / `pb_backend` are None when a scene lacks that
-    interaction (it is then neither traced nor evaluated)."""
+    """Static scene description; the kernel tables are empty for an interaction a scene lacks
+    (it is then neither traced nor evaluated)."""
 
     species: Array  # (N,) int32 index into the scene's species (shape, d_eq)
     mass: Array  # (N,)
@@ -55,17 +59,10 @@ class Model:
     servo_span: Array  # (W, 4) int32: walls (a, b, c, d) with area |ab| |cd| (a box face); -1: none
     servo_gain: Array  # (W,) wall speed per unit stress error (m / (s Pa))
     domain_lo: Array  # (3,) origin of the neighbour-list cell box (positions are shifted by it)
-    pp_params: Any = None  # backend parameters (e.g. the nets' weights), a pytree
-    pb_params: Any = None
-    pp_backend: str | None = None  # "sphere" | "neural" | "exact" | None
-    pb_backend: str | None = None
-    # hashable constants: exact (kind table [a][b], per-kind (shape A, shape B, d_B/d_A), workers);
-    # neural (table, per-kind graphdefs, the fallback's kinds, workers, per-kind reversed flags,
-    # per-kind potential-net flags)
-    pp_static: Any = None
-    pb_static: Any = None  # per species: the nets' graph definition or the shape
-    fallback: str | None = None  # "exact": neural contacts beyond the training range get exact geometry
-    confidence: float = 0.0  # with fallback: classifier verdicts max(p, 1 - p) below it go exact too
+    pp_params: Any = None  # per distinct pair kernel: its parameters (the nets' weights), a pytree
+    pb_params: Any = None  # per distinct wall kernel
+    table: Table = Table()  # the kernel tables (jaxdem.contact.table): static, hashable
+    law: tuple[str, ...] = LAW  # contact-law parts in order (jaxdem.engine.law)
 
     @property
     def n(self) -> int:
@@ -74,6 +71,47 @@ class Model:
     @property
     def n_walls(self) -> int:
         return self.wall_normal.shape[0]
+
+    @property
+    def pp_backend(self) -> str | None:
+        """The family of the pair kernels ("sphere", "neural", "exact"); None: no pair code."""
+        return _family(self.table.pair)
+
+    @property
+    def pb_backend(self) -> str | None:
+        """The family of the wall kernels; None: no wall code."""
+        return _family(self.table.wall)
+
+    @property
+    def fallback(self) -> str | None:
+        """"exact" where some kernels send rows beyond their range to exact geometry."""
+        return "exact" if any(hasattr(k, "secondary") for k in self.table.pair + self.table.wall) else None
+
+    @property
+    def confidence(self) -> float:
+        """The classifier confidence below which rows go to the fallback (0: off)."""
+        ks = [getattr(k, "primary", k) for k in self.table.pair + self.table.wall]
+        return max([getattr(k, "confidence", 0.0) for k in ks], default=0.0)
+
+    @property
+    def buffers(self) -> tuple[str, ...]:
+        """The capacity names of the kernels' compacted buffers (the runner sizes them)."""
+        out = [buffer_name(b, k.label) for k in self.table.pair + self.table.wall for b in k.buffers]
+        return tuple(dict.fromkeys(out))
+
+    @property
+    def pair_buffers(self) -> tuple[str, ...]:
+        return tuple(dict.fromkeys(buffer_name(b, k.label) for k in self.table.pair for b in k.buffers))
+
+
+_FAMILY = {"sphere": "sphere", "sphere_wall": "sphere", "exact": "exact", "exact_wall": "exact"}
+
+
+def _family(kernels: tuple) -> str | None:
+    """What a user chose for these kernels: analytic spheres, exact geometry or nets."""
+    if not kernels:
+        return None
+    return _FAMILY.get(kernels[0].name, "neural")
 
 
 @_pytree(data=("x", "q", "v", "pi", "force", "torque", "hist_ij", "hist_f", "hist_w", "wall_x",
@@ -102,14 +140,15 @@ class State:
 
 
 def zeros_state(x: Array, q: Array, v: Array, omega_body: Array, inertia: Array, wall_x: Array,
-                wall_v: Array) -> State:
-    """A State at rest in its history; angular momentum from a body-frame angular velocity."""
+                wall_v: Array, buffers: tuple[str, ...] = ()) -> State:
+    """A State at rest in its history; angular momentum from a body-frame angular velocity;
+    `buffers`: the Model's capacity names, whose needs each step reports."""
     n, w = x.shape[0], wall_x.shape[0]
     z = jnp.zeros((n, 3), x.dtype)
     stats = {"contacts_pp": jnp.zeros((), jnp.int32), "contacts_pb": jnp.zeros((), jnp.int32),
              "elastic": jnp.zeros((), x.dtype),
              "out_of_range": jnp.zeros((), jnp.int32), "unsure": jnp.zeros((), jnp.int32),
-             **{f"need_{k}": jnp.zeros((), jnp.int32) for k in ("candidates", "contacts", "walls")}}
+             **{f"need_{k}": jnp.zeros((), jnp.int32) for k in buffers}}
     return State(x=x, q=q, v=v, pi=omega_body * inertia, force=z, torque=z,
                  hist_ij=jnp.full((2, 1), n, jnp.int32), hist_f=jnp.zeros((1, 3), x.dtype),
                  hist_w=jnp.zeros((n, w, 3), x.dtype),

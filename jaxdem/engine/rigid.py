@@ -1,4 +1,4 @@
-"""Rigid-body kinematics and integration (DESIGN §5): quaternions (w, x, y, z) body -> world,
+"""Rigid-body kinematics and integration (docs/PHYSICS.md §5): quaternions (w, x, y, z) body -> world,
 body-frame angular momentum with a diagonal (principal-axis) inertia, a symplectic splitting of the
 free rotor, and the kick-drift-kick step.
 
@@ -60,8 +60,3 @@ def angular_velocity(q: Array, pi: Array, inertia: Array) -> Array:
 def kinetic_energy(mass: Array, v: Array, pi: Array, inertia: Array) -> Array:
     """Total translational plus rotational kinetic energy."""
     return 0.5 * jnp.sum(mass * jnp.sum(v * v, -1)) + 0.5 * jnp.sum(pi * pi / inertia)
-
-
-def cundall_damping(f: Array, rate: Array, c: float) -> Array:
-    """Local non-viscous damping: each component loses c |f_i| against the sign of its rate."""
-    return f - c * jnp.abs(f) * jnp.sign(rate)

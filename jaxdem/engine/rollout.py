@@ -1,5 +1,5 @@
 """Differentiable runs: a whole run as one pure function of (Model, State) for `jax.grad`,
-`jax.jvp` and `jax.vmap` (DESIGN §5).
+`jax.jvp` and `jax.vmap` (docs/PHYSICS.md §5).
 
 `rollout` is a `lax.scan` of the step over a neighbour list and contact buffers of fixed size
 (inside a traced program they cannot grow: the runner's reallocate-and-rerun loop is replaced
@@ -27,20 +27,20 @@ import jax.numpy as jnp
 from .model import Model, State
 from .step import carry_history, step
 
-NEEDS = ("candidates", "contacts", "walls")
-
-
 def check_differentiable(model: Model) -> None:
-    """Raise a ValueError naming the fix when a run of `model` has no derivative."""
-    if "exact" in (model.pp_backend, model.pb_backend):
+    """Raise a ValueError naming the fix when a run of `model` has no derivative (a kernel
+    that calls the host: manifold3d)."""
+    for k in model.table.pair + model.table.wall:
+        if k.differentiable:
+            continue
+        if hasattr(k, "secondary"):
+            raise ValueError("fallback='exact' sends out-of-range contacts to manifold3d on the "
+                             "host, which has no derivative: build the Simulation with fallback=None")
         raise ValueError("the exact backend is not differentiable (manifold3d runs on the host): "
                          "use backend='neural' with fallback=None, or analytic spheres")
-    if model.fallback == "exact":
-        raise ValueError("fallback='exact' sends out-of-range contacts to manifold3d on the host, "
-                         "which has no derivative: build the Simulation with fallback=None")
 
 
-def rollout(model: Model, state: State, nbrs, steps: int, caps: tuple[int, int, int],
+def rollout(model: Model, state: State, nbrs, steps: int, caps: tuple,
             remat: bool = True, fixed: bool = False) -> tuple[State, object, dict]:
     """(final State, neighbour list, needs) after `steps` steps. needs: the largest buffer
     needs over the run per buffer, the neighbour list's overflow flag and the largest
@@ -55,23 +55,23 @@ def rollout(model: Model, state: State, nbrs, steps: int, caps: tuple[int, int, 
 
     def body(carry, _):
         s, nb, need = carry
-        s, nb = f(model, s, nb, caps, fixed)
-        need = {k: jnp.maximum(need[k], s.stats[f"need_{k}"]) for k in NEEDS} | {
+        s, nb, _ = f(model, s, nb, caps, fixed)
+        need = {k: jnp.maximum(need[k], s.stats[f"need_{k}"]) for k, _ in caps} | {
             "drift": jnp.maximum(need["drift"], jnp.max(jnp.sum((s.x - x0) ** 2, -1)))}
         return (s, nb, need), None
 
-    zero = {k: jnp.zeros((), jnp.int32) for k in NEEDS} | {"drift": jnp.zeros((), x0.dtype)}
+    zero = {k: jnp.zeros((), jnp.int32) for k, _ in caps} | {"drift": jnp.zeros((), x0.dtype)}
     (state, nbrs, need), _ = jax.lax.scan(body, (state, nbrs, zero), None, length=steps)
     need["drift"] = jnp.sqrt(need["drift"])
     need["neighbours"] = jnp.asarray(False) if nbrs is None else nbrs.did_buffer_overflow
     return state, nbrs, need
 
 
-def overflowed(need: dict, caps: tuple[int, int, int], max_drift: float = jnp.inf) -> jax.Array:
+def overflowed(need: dict, caps: tuple, max_drift: float = jnp.inf) -> jax.Array:
     """True where a rollout outgrew its buffers or neighbour list, or (fixed pairs) drifted
     beyond `max_drift`: its result is then wrong."""
     over = jnp.asarray(need["neighbours"], bool) | (need["drift"] > max_drift)
-    for k, c in zip(NEEDS, caps):
+    for k, c in caps:
         over = over | (need[k] > c)
     return over
 

@@ -29,9 +29,11 @@ import numpy as np
 
 from ..data.sampling import INNER_FRACTION
 from ..shapes import Shape
+from .law import DEFAULT as LAW
 from .model import Model, State, zeros_state
 from .rigid import kinetic_energy
-from .step import carry_history, step
+from ..contact.table import build as kernel_table, custom_kernel
+from .step import carry_history, evaluate, step
 
 
 @dataclass
@@ -57,6 +59,7 @@ class Scene:
     # particle-wall friction (None: mu), one value or one per wall in the order they were added;
     # 0 for membrane-like walls
     wall_mu: float | Sequence[float] | None = None
+    law: tuple[str, ...] = LAW  # contact-law parts in order (jaxdem.engine.law)
     groups: list = field(default_factory=list)
     walls: list = field(default_factory=list)
 
@@ -193,7 +196,8 @@ class Simulation:
                  skin: float | None = None, capacity: dict | None = None,
                  max_speed: float = 100.0, workers: int = 2, dtype=jnp.float64,
                  fallback: str | None = "exact", confidence: float = 0.0):
-        """backend: "auto" (spheres: sphere; meshes: neural), "neural" or "exact" (meshes).
+        """backend: "auto" (spheres: sphere; meshes: neural), "neural" or "exact" (meshes), or
+        the name of a registered geometry kernel (`jaxdem.contact.kernels`, docs/ARCHITECTURE.md).
         fallback: "exact" gives neural contacts beyond the nets' training range (inner spheres
         overlapping, or a wall closer than the inner sphere) exact geometry (pairs: manifold3d
         through a callback, only in steps that have such contacts; walls: mesh clipping); None
@@ -211,19 +215,21 @@ class Simulation:
             if not 0.0 <= confidence < 1.0 or (confidence > 0 and fallback != "exact"):
                 raise ValueError(f"confidence must be in [0, 1) and needs fallback='exact' (low-"
                                  f"confidence contacts go to the exact backend), got {confidence!r}")
-            self.model, self.state = self._build(scene, float(dt), backend, nets, workers)
-            if "neural" in (self.model.pp_backend, self.model.pb_backend):
-                self.model = replace(self.model, fallback=fallback, confidence=float(confidence))
+            self.model, self.state = self._build(scene, float(dt), backend, nets, workers, fallback,
+                                                 float(confidence))
             d = float(np.max(np.asarray(self.model.d_eq)))
             self.skin = 0.1 * d if skin is None else float(skin)
             self._nbr_fn, self.nbrs = self._neighbours()
             slots = 1 if self.nbrs is None else int(self.nbrs.idx.shape[1])
-            full = {"candidates": slots, "contacts": slots,
-                    "walls": max(1, self.model.n * self.model.n_walls)}
-            self.capacity = dict(capacity) if capacity else {
-                k: _bucket(int(1.15 * int(self._evaluate(self.state, full).stats[f"need_{k}"])) + 16)
-                for k in full}
-            self.state = self._evaluate(self.state)
+            pair = set(self.model.pair_buffers)
+            full = {k: slots if k in pair else max(1, self.model.n * self.model.n_walls)
+                    for k in self.model.buffers}
+            if capacity:
+                self.capacity = {k: int(capacity[k]) for k in self.model.buffers}
+            else:
+                need = self._evaluate(self.state, full)[0].stats
+                self.capacity = {k: _bucket(int(1.15 * int(need[f"need_{k}"])) + 16) for k in full}
+            self.state, self.rows = self._evaluate(self.state)
         speed = float(np.max(np.linalg.norm(np.asarray(self.state.v), axis=1)))
         est = critical_dt(self.model, speed=speed)
         if dt > est:
@@ -234,7 +240,8 @@ class Simulation:
         self.compile_seconds = 0.0  # spent compiling chunk runners so far
 
     # ---- construction -------------------------------------------------------------------
-    def _build(self, scene: Scene, dt: float, backend: str, nets, workers: int) -> tuple[Model, State]:
+    def _build(self, scene: Scene, dt: float, backend: str, nets, workers: int,
+               fallback: str | None, confidence: float) -> tuple[Model, State]:
         props = [_masses(g) for g in scene.groups]
         count = [len(g.x) for g in scene.groups]
         rep = lambda vals: np.repeat(np.asarray(vals), count, axis=0)  # noqa: E731
@@ -244,24 +251,21 @@ class Simulation:
         species, group_species = _species(scene)
         n = int(sum(count))
         need_pp, need_pb = n >= 2, bool(scene.walls)  # model only what the scene requires
-        if backend not in ("auto", "neural", "exact"):
-            raise ValueError(f"unknown backend {backend!r}: use auto, neural or exact")
+        custom = custom_kernel(backend)  # names the choices for an unknown backend
         spheres = [g.shape is None for g in scene.groups]
         if any(spheres) and not all(spheres):
             raise ValueError("analytic spheres cannot share a scene with mesh particles: add the "
                              "spheres as meshes, add_particles(jaxdem.shapes.sphere(400), ...)")
-        if all(spheres) and backend != "auto":
+        if all(spheres) and backend != "auto" and custom is None:
             raise ValueError("a scene of spheres uses the analytic sphere backend: backend='auto'")
-        kind = "sphere" if all(spheres) else ("exact" if backend == "exact" else "neural")
-        pp = kind if need_pp else None
-        pb = kind if need_pb else None
-        pp_static, pp_params, pb_static, pb_params = _backend_constants(species, pp, pb, nets, workers)
+        table, pp_params, pb_params = kernel_table(species, backend, need_pp, need_pb, nets, workers,
+                                                   fallback, confidence)
         f = lambda a: jnp.asarray(a, self.dtype)  # noqa: E731
         walls = scene.walls
         wall_n = f(np.array([w[1] for w in walls]).reshape(-1, 3))
         servo = np.array([w[3] for w in walls]).reshape(-1, 3)
         span = np.array([w[4] for w in walls], np.int32).reshape(-1, 4)
-        if pp != "neural" and pb != "neural":
+        if all(spheres) or backend == "exact" or custom is not None:
             r_trained = np.zeros_like(r_trained)  # only the nets have a training range
         model = Model(species=jnp.asarray(rep(group_species), jnp.int32), mass=f(mass),
                       inertia=f(inertia), d_eq=f(d_eq), r_bound=f(r_bound), r_trained=f(r_trained),
@@ -273,8 +277,7 @@ class Simulation:
                       servo_stress=f(servo[:, 0]), servo_area=f(servo[:, 1]),
                       servo_span=jnp.asarray(span, jnp.int32), servo_gain=f(servo[:, 2]),
                       domain_lo=f(np.zeros(3)),
-                      pp_params=pp_params, pb_params=pb_params, pp_backend=pp, pb_backend=pb,
-                      pp_static=pp_static, pb_static=pb_static)
+                      pp_params=pp_params, pb_params=pb_params, table=table, law=tuple(scene.law))
         x = np.concatenate([g.x for g in scene.groups])
         _check_inside_walls(x, walls)
         q = np.concatenate([g.q for g in scene.groups])
@@ -282,7 +285,7 @@ class Simulation:
         w = np.concatenate([g.w for g in scene.groups])
         state = zeros_state(f(x), f(q), f(v), f(w), model.inertia,
                             f(np.array([w_[0] for w_ in walls]).reshape(-1, 3)),
-                            f(np.array([w_[2] for w_ in walls]).reshape(-1, 3)))
+                            f(np.array([w_[2] for w_ in walls]).reshape(-1, 3)), model.buffers)
         return model, state
 
     def _neighbours(self, extents=None):
@@ -323,31 +326,36 @@ class Simulation:
         return bool(np.all((x >= self.domain[0]) & (x < self.domain[1])))
 
     @property
-    def caps(self) -> tuple[int, int, int]:
-        c = self.capacity
-        return int(c["candidates"]), int(c["contacts"]), int(c["walls"])
+    def caps(self) -> tuple[tuple[str, int], ...]:
+        """The buffer capacities as the step takes them: (name, size) pairs, hashable."""
+        return tuple(sorted((k, int(v)) for k, v in self.capacity.items()))
 
-    def _evaluate(self, state: State, capacity: dict | None = None) -> State:
+    def _evaluate(self, state: State, capacity: dict | None = None) -> tuple[State, dict]:
         from .step import evaluate
 
-        c = self.caps if capacity is None else (capacity["candidates"], capacity["contacts"],
-                                                capacity["walls"])
+        c = self.caps if capacity is None else tuple(sorted(capacity.items()))
         return jax.jit(evaluate, static_argnums=3)(self.model, state, self.nbrs, c)
 
     # ---- running ----------------------------------------------------------------------------
     def _chunk_fn(self, steps: int):
-        key = (steps, self.caps, jax.tree.structure(self.nbrs),
-               None if self.nbrs is None else self.nbrs.idx.shape, self.state.hist_ij.shape)
+        """The compiled runner of `steps`-step chunks, cached on everything that shapes the
+        program: the step count, the capacities, and the structure, shapes and dtypes of the
+        Model, State and neighbour list (a per-wall friction after a scalar one is a new program)."""
+        args = (self.model, self.state, self.nbrs)
+        key = (steps, self.caps, jax.tree.structure(args),
+               tuple((a.shape, str(a.dtype)) for a in jax.tree.leaves(args)))
         if key not in self._chunks:
             cap = self.caps
 
             def run(model, state, nbrs):
                 if nbrs is not None:  # springs onto the slots of a reallocated list
                     state = carry_history(state, nbrs.idx, model.n)
+                rows0 = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(
+                    lambda: evaluate(model, state, nbrs, cap)[1]))
 
                 def body(carry, _):
-                    s, nb = carry
-                    s, nb = step(model, s, nb, cap)
+                    s, nb, _ = carry
+                    s, nb, rows = step(model, s, nb, cap)
                     ok = jnp.all(jnp.isfinite(s.x)) & jnp.all(jnp.isfinite(s.v))
                     out = {"ok": ok, "kinetic": kinetic_energy(model.mass, s.v, s.pi, model.inertia),
                            "potential": -jnp.sum(model.mass * (s.x @ model.gravity)),
@@ -356,8 +364,8 @@ class Simulation:
                            "out_of_range": s.stats["out_of_range"], "unsure": s.stats["unsure"],
                            **{k: v for k, v in s.stats.items() if k.startswith("need_")},
                            "max_speed": jnp.max(jnp.linalg.norm(s.v, axis=-1))}
-                    return (s, nb), out
-                return jax.lax.scan(body, (state, nbrs), None, length=steps)
+                    return (s, nb, rows), out
+                return jax.lax.scan(body, (state, nbrs, rows0), None, length=steps)
 
             t0 = time.perf_counter()
             self._chunks[key] = jax.jit(run).lower(self.model, self.state, self.nbrs).compile()
@@ -382,7 +390,7 @@ class Simulation:
         with jax.enable_x64(self.dtype == jnp.float64):
             while done < steps:
                 k = min(chunk, steps - done)
-                (state, nbrs), out = self._chunk_fn(k)(self.model, self.state, self.nbrs)
+                (state, nbrs, rows), out = self._chunk_fn(k)(self.model, self.state, self.nbrs)
                 if self.nbrs is not None and not self._inside(np.asarray(state.x)):
                     self._check(state, out)  # a blow-up, not a flow: do not grow the domain for it
                     ext = np.concatenate([np.asarray(self.state.x), np.asarray(state.x)])
@@ -424,7 +432,7 @@ class Simulation:
                     log(f"{unsure} contact evaluations in steps {int(self.state.step) + 1}-"
                         f"{int(self.state.step) + k} had a classifier verdict below confidence "
                         f"{self.model.confidence:g}: given exact geometry (fallback)")
-                self.state, self.nbrs = state, nbrs
+                self.state, self.nbrs, self.rows = state, nbrs, rows
                 for key, val in out.items():
                     series.setdefault(key, []).append(np.asarray(val))
                 done += k
@@ -447,6 +455,7 @@ class Simulation:
             for _ in range(20):
                 final, nbrs, need = fwd(self.model, self.state, self.nbrs, steps, self.caps, False,
                                         fixed)
+                self._check_final(final, steps)  # a blow-up, not a flow: do not grow the domain for it
                 if self.nbrs is not None and not self._inside(np.asarray(final.x)):
                     ext = np.concatenate([np.asarray(self.state.x), np.asarray(final.x)])
                     self._nbr_fn, self.nbrs = self._neighbours(ext[np.isfinite(ext).all(1)])
@@ -522,17 +531,20 @@ class Simulation:
             self.model = replace(self.model, **kw)
 
     def contacts(self) -> dict[str, dict[str, np.ndarray]]:
-        """The live contacts of the current state as NumPy rows (`step.contact_rows`)."""
-        from .step import contact_rows
-
-        with jax.enable_x64(self.dtype == jnp.float64):
-            rows = jax.jit(contact_rows, static_argnums=3)(self.model, self.state, self.nbrs,
-                                                           self.caps)
-            out = {}
-            for kind, r in rows.items():
-                live = np.asarray(r["live"])
-                out[kind] = {k: np.asarray(v)[live] for k, v in r.items() if k != "live"}
-            return out
+        """The live contacts of the last evaluation as NumPy rows, from the rows the step
+        returned (no geometry is recomputed): {"pp": i, j, point, normal (i -> j), fn, ft
+        (tangential force on j), energy (per law part); "pb": p, w, point, normal (particle ->
+        wall), fn, ft (on the particle), energy}."""
+        out = {}
+        for kind, r in self.rows.items():
+            live = np.asarray(r.live)
+            a, b = ("i", "j") if kind == "pp" else ("p", "w")
+            out[kind] = {a: np.asarray(r.i)[live], b: np.asarray(r.j)[live],
+                         "point": np.asarray(r.geo.point)[live],
+                         "normal": np.asarray(r.geo.normal)[live], "fn": np.asarray(r.fn)[live],
+                         "ft": np.asarray(r.ft)[live],
+                         "energy": {k: np.asarray(v)[live] for k, v in r.energy.items()}}
+        return out
 
     def wall_stress(self) -> np.ndarray:
         """(W,) compressive stress on each wall at the last evaluation (Pa)."""
@@ -591,10 +603,42 @@ class Simulation:
             self.state = self.state.replace(  # pair springs of the saved neighbour slots
                 hist_ij=jnp.asarray(raw["hist_ij"], jnp.int32),
                 hist_f=jnp.asarray(raw["hist_f"], self.state.hist_f.dtype), stats=stats, **fields)
-            self.capacity = dict(meta["capacity"])
+            self.capacity = {k: int(meta["capacity"].get(k, c)) for k, c in self.capacity.items()}
             if self.nbrs is not None:
                 base = int(self.allocate_neighbours(self.state.x, 0).idx.shape[1])
                 self.nbrs = self.allocate_neighbours(self.state.x, meta["neighbour_capacity"] - base)
+            self.rows = self._stored_rows()
+
+    def _stored_rows(self) -> dict:
+        """The contact rows of the current state with the springs it stores (its last
+        evaluation's), for a state that did not come out of a step (a restored one)."""
+        from .step import carry_history
+
+        _, rows = self._evaluate(self.state)
+        out = dict(rows)
+        if "pp" in rows:
+            hist = carry_history(self.state, self.nbrs.idx, self.model.n).hist_f
+            r = rows["pp"]
+            out["pp"] = replace(r, ft=jnp.where(r.live[:, None], hist[r.geo.src], 0.0))
+        if "pb" in rows:
+            r = rows["pb"]
+            out["pb"] = replace(r, ft=jnp.where(r.live[:, None], self.state.hist_w[r.i, r.j], 0.0))
+        return out
+
+    def _check_final(self, state: State, steps: int) -> None:
+        """Raise a SimulationError when a rollout's final state holds NaN/inf or a runaway
+        speed: a blow-up, for which the neighbour domain must not grow."""
+        v = np.nan_to_num(np.asarray(state.v), nan=np.inf)
+        speed = np.linalg.norm(v, axis=1)
+        finite = np.isfinite(np.asarray(state.x)).all() and np.isfinite(speed).all()
+        if finite and speed.max() <= self.max_speed:
+            return
+        who = int(np.argmax(speed))
+        what = "NaN/inf in the state" if not finite else f"speed above {self.max_speed} m/s"
+        raise SimulationError(
+            f"{what} after a rollout of {steps} steps (particle {who}); likely causes: dt "
+            f"{float(self.model.dt):g} s against the estimated critical {critical_dt(self.model):.3g} s, "
+            f"a too stiff kn ({float(self.model.kn):g}), or overlapping initial positions")
 
     def _check(self, state: State, out: dict) -> None:
         ok = np.asarray(out["ok"])
@@ -666,88 +710,3 @@ def _species(scene: Scene) -> tuple[list[tuple[Shape | None, float]], list[int]]
             species.append(key)
         index.append(species.index(key))
     return species, index
-
-
-def _kind_table(species: list) -> tuple[tuple[tuple[int, ...], ...], list[tuple[int, int]]]:
-    """Kinds (a <= b) of the species pairs and the table [a][b] -> kind index."""
-    s = len(species)
-    kinds = [(a, b) for a in range(s) for b in range(a, s)]
-    table = tuple(tuple(kinds.index((min(a, b), max(a, b))) for b in range(s)) for a in range(s))
-    return table, kinds
-
-
-def _backend_constants(species: list, pp: str | None, pb: str | None, nets, workers: int):
-    """(pp_static, pp_params, pb_static, pb_params) of the chosen backends (DESIGN §5)."""
-    pp_static = pp_params = pb_static = pb_params = None
-    table, kinds = _kind_table(species)
-    if pp == "exact":
-        pp_static = (table, tuple((species[a][0], species[b][0], species[b][1] / species[a][1])
-                                  for a, b in kinds), int(workers))
-    if pb == "exact":
-        pb_static = tuple(shape for shape, _ in species)
-    if "neural" in (pp, pb):
-        from flax import nnx
-
-        if pp == "neural":
-            found = [_pair_nets(species[a], species[b], nets) for a, b in kinds]
-            split = [nnx.split(x.nets["pp"]) for x, _ in found]
-            flips = tuple(rev for _, rev in found)
-            oriented = [(b, a) if rev else (a, b) for (a, b), rev in zip(kinds, flips)]
-            exact_kinds = tuple((species[a][0], species[b][0], species[b][1] / species[a][1])
-                                for a, b in oriented)  # the fallback's, oriented as the nets
-            from ..nets.potential import PotentialNet
-
-            potential = tuple(isinstance(x.nets["pp"], PotentialNet) for x, _ in found)
-            pp_static = (table, tuple(g for g, _ in split), exact_kinds, int(workers), flips,
-                         potential)
-            pp_params = tuple(p for _, p in split)
-        if pb == "neural":
-            split = [nnx.split(_shape_nets(shape, nets).nets["pb"]) for shape, _ in species]
-            pb_static = tuple((g, shape) for (g, _), (shape, _) in zip(split, species))
-            pb_params = tuple(p for _, p in split)
-    return pp_static, pp_params, pb_static, pb_params
-
-
-def _pair_nets(a: tuple, b: tuple, nets):
-    """(pp nets, reversed) of species a against b: a's own nets for two copies at one size, else
-    pair nets trained for (a, b, d_b / d_a), or for (b, a, d_a / d_b) (reversed: b is the
-    object), from `nets` or the shipped ones."""
-    from ..nets import ContactNets
-    from ..nets.bundle import pretrained, pretrained_pair
-
-    if a == b:
-        return _shape_nets(a[0], nets), False
-    (sa, da), (sb, db) = a, b
-    given = [nets] if isinstance(nets, ContactNets) else list(nets or [])
-    for rev, (x, y, s) in ((False, (sa, sb, db / da)), (True, (sb, sa, da / db))):
-        for bundle in given:
-            if bundle.is_pair and "pp" in bundle.nets and bundle.matches(x, y, s):
-                return bundle, rev
-    hit = pretrained_pair(sa, sb, db / da)
-    if hit is not None:
-        return pretrained(hit[0]), hit[1]
-    raise ValueError(
-        f"no pair nets for {sa.name} (d_eq {da:g}) against {sb.name} (d_eq {db:g}): make them with "
-        f"`jaxdem dataset --shape {sa.name} --shape-b {sb.name} --scale-b {db / da:g} --kind pp ...` "
-        "and `jaxdem train`, pass them as nets=[...], or use backend='exact'")
-
-
-def _shape_nets(shape: Shape, nets):
-    """The nets of a shape: from `nets` (a ContactNets or a list of them) or shipped ones."""
-    from ..nets import ContactNets, pretrained
-    from ..nets.bundle import pretrained_for
-
-    given = [nets] if isinstance(nets, ContactNets) else list(nets or [])
-    if not all(isinstance(x, ContactNets) for x in given):
-        raise ValueError("nets= must be a ContactNets bundle or a list of them")
-    own = [x for x in given if not x.is_pair]
-    for x in own:
-        if x.shape.same_mesh(shape):
-            return x
-    if own and len(given) == 1:
-        own[0].check_shape(shape)  # names both hashes
-    name = pretrained_for(shape)
-    if name is None:
-        raise ValueError(f"no nets for shape {shape.name} ({shape.hash}): pass nets= "
-                         "(train them with `jaxdem train`)")
-    return pretrained(name)

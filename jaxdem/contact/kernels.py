@@ -1,0 +1,291 @@
+"""Geometry kernels: the one interface between the engine and every way of computing contacts.
+
+A kernel is a frozen (hashable, static) dataclass; its arrays (the nets' weights) travel as a
+separate `params` pytree. The scene builds two tables (`jaxdem.contact.table`): pair kinds
+(species a <= b) -> pair kernel, and species -> wall kernel. The step calls each distinct pair
+kernel once, with the candidate slots of all the kinds it serves, and each wall kernel with the
+wall entries of its species; no name of a backend is compared in traced code.
+
+    pair kernel:  rows(params, batch: PairBatch, caps) -> (Geometry, stats)
+    wall kernel:  rows(params, batch: WallBatch, caps) -> (Geometry, stats)
+
+`stats` holds counts: "need_<buffer>" (entries a compacted buffer had to hold: the runner grows
+it and reruns the chunk when a need exceeds its capacity), "unsure" (low-confidence verdicts).
+A new kernel is a class here (or anywhere) with these attributes and `rows`, registered with
+`@kernel("name")`; `buffers` names the capacities it needs, `differentiable` and `host` say
+whether a run through it has a derivative and whether it calls the host.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+
+from . import exact, neural, sphere
+from .buffer import compact
+from .rows import Geometry, geometry
+
+Array = jax.Array
+KERNELS: dict[str, type] = {}
+
+
+def kernel(name: str) -> Callable[[type], type]:
+    """Register a kernel class under `name` (its `name` attribute)."""
+    def wrap(cls: type) -> type:
+        cls.name = name
+        KERNELS[name] = cls
+        return cls
+    return wrap
+
+
+@dataclass(frozen=True)
+class PairBatch:
+    """The neighbour slots (P,) a pair kernel sees, oriented object a -> cue b."""
+
+    mask: Array  # (P,) candidates of this kernel's kinds (bounding spheres overlap)
+    kind: Array  # (P,) kind index of each slot
+    x_a: Array
+    q_a: Array
+    x_b: Array
+    q_b: Array
+    d_a: Array
+    d_b: Array
+    deep: Array  # (P,) candidates whose inner spheres overlap (beyond the nets' training range)
+
+
+@dataclass(frozen=True)
+class WallBatch:
+    """Wall entries (M,) of one species: particle pose, size, and the wall's point and normal."""
+
+    mask: Array  # (M,) entries to evaluate (the wall within a bounding radius)
+    x: Array
+    q: Array
+    d: Array
+    wall_x: Array
+    wall_n: Array  # unit normal into the domain
+    deep: Array  # (M,) the wall closer than the inner sphere (beyond the nets' training range)
+
+
+def buffer_name(buffer: str, label: str) -> str:
+    """The runner's capacity key of a kernel's buffer; `label` is empty for a scene's only kind."""
+    return f"{buffer}:{label}" if label else buffer
+
+
+def contact_point(point: Array, normal: Array, xa: Array, xb: Array, da: Array, db: Array) -> Array:
+    """The point of a mesh contact's line of action where forces act: the foot nearest the
+    size-weighted midpoint of the centroids x_a + d_a / (d_a + d_b) (x_b - x_a). The geometry
+    gives the foot nearest a centroid (S x G / |S|^2), which for round grains is that centroid
+    itself and would give friction no lever arm there; moving along the normal leaves the
+    normal force's moment unchanged. Symmetric in a and b."""
+    mid = xa + (da / (da + db))[..., None] * (xb - xa)
+    return point + jnp.sum((mid - point) * normal, -1, keepdims=True) * normal
+
+
+def wall_point(point: Array, wall_x: Array, wall_n: Array) -> Array:
+    """A mesh-wall contact's line of action (along the wall normal) met with the wall plane."""
+    return point - jnp.sum((point - wall_x) * wall_n, -1, keepdims=True) * wall_n
+
+
+# ---- pair kernels -----------------------------------------------------------------------------
+@kernel("sphere")
+@dataclass(frozen=True)
+class SpherePair:
+    """Analytic lens of two spheres; one row per slot."""
+
+    buffers: tuple[str, ...] = ()
+    differentiable: bool = True
+    host: bool = False
+    label: str = ""
+
+    def rows(self, params, b: PairBatch, caps) -> tuple[Geometry, dict]:
+        g = sphere.sphere_pair(b.x_a, b.x_b, 0.5 * b.d_a, 0.5 * b.d_b)
+        return geometry(jnp.arange(b.mask.shape[0]), g["flag"] & b.mask, g["volume"], g["area"],
+                        g["normal"], g["point"]), {}
+
+
+@kernel("exact")
+@dataclass(frozen=True)
+class ExactPair:
+    """manifold3d Booleans through one host call per step for all the kinds it serves; one row
+    per slot. kinds[k]: (shape A, shape B, d_B / d_A) of kind k, None where another kernel does."""
+
+    kinds: tuple
+    workers: int = 2
+    buffers: tuple[str, ...] = ()
+    differentiable: bool = False
+    host: bool = True
+    label: str = ""
+
+    def rows(self, params, b: PairBatch, caps) -> tuple[Geometry, dict]:
+        g = exact.pair_geometry((self.kinds, self.workers), b.x_a, b.q_a, b.x_b, b.q_b, b.d_a,
+                                b.kind, b.mask)
+        point = contact_point(g["point"], g["normal"], b.x_a, b.x_b, b.d_a, b.d_b)
+        return geometry(jnp.arange(b.mask.shape[0]), g["flag"], g["volume"], g["area"],
+                        g["normal"], point), {}
+
+
+@kernel("neural")
+@dataclass(frozen=True)
+class NeuralPair:
+    """The paper's nets for one kind: classifier on the compacted candidates, regressor on the
+    compacted predicted contacts. Candidates in `deep` count as contacts whatever the classifier
+    says; with `confidence` > 0, verdicts max(p, 1 - p) below it are kept and flagged unsure."""
+
+    graphdef: Any
+    confidence: float = 0.0
+    buffers: tuple[str, ...] = ("candidates", "contacts")
+    differentiable: bool = True
+    host: bool = False
+    label: str = ""
+
+    def rows(self, params, b: PairBatch, caps) -> tuple[Geometry, dict]:
+        cap = (caps[buffer_name("candidates", self.label)], caps[buffer_name("contacts", self.label)])
+        g, src, live, unsure, nc, nk = neural.pair_kind(self.graphdef, params, b.x_a, b.q_a, b.x_b,
+                                                        b.q_b, b.d_a, b.mask, b.deep, cap,
+                                                        self.confidence)
+        point = contact_point(g["point"], g["normal"], b.x_a[src], b.x_b[src], b.d_a[src], b.d_b[src])
+        out = geometry(src, g["flag"], g["volume"], g["area"], g["normal"], point)
+        return out, {f"need_{buffer_name('candidates', self.label)}": nc,
+                     f"need_{buffer_name('contacts', self.label)}": nk,
+                     "unsure": jnp.sum(unsure), "_unsure_rows": unsure}
+
+
+@kernel("potential")
+@dataclass(frozen=True)
+class PotentialPair:
+    """A potential net for one kind: V = max(s, 0)^2 and its exact derivatives on every
+    compacted candidate (no classifier), with the twist couple of its moment."""
+
+    graphdef: Any
+    buffers: tuple[str, ...] = ("candidates",)
+    differentiable: bool = True
+    host: bool = False
+    label: str = ""
+
+    def rows(self, params, b: PairBatch, caps) -> tuple[Geometry, dict]:
+        cap = caps[buffer_name("candidates", self.label)]
+        g, src, live, nc, nk = neural.pair_potential(self.graphdef, params, b.x_a, b.q_a, b.x_b,
+                                                     b.q_b, b.d_a, b.mask, cap)
+        point = contact_point(g["point"], g["normal"], b.x_a[src], b.x_b[src], b.d_a[src], b.d_b[src])
+        out = geometry(src, g["flag"], g["volume"], g["area"], g["normal"], point, g["twist"])
+        return out, {f"need_{buffer_name('candidates', self.label)}": nc,
+                     "_unsure_rows": jnp.zeros_like(live)}
+
+
+@kernel("fallback")
+@dataclass(frozen=True)
+class FallbackPair:
+    """A kernel whose rows beyond its range (`deep`) or unsure go to another kernel (exact):
+    the secondary runs on the primary's buffer rows, in steps that have such rows only."""
+
+    primary: Any
+    secondary: Any
+    buffers: tuple[str, ...] = ()
+    differentiable: bool = False
+    host: bool = True
+
+    @property
+    def label(self) -> str:
+        return self.primary.label
+
+    def __post_init__(self):
+        object.__setattr__(self, "buffers", self.primary.buffers)
+
+    def rows(self, params, b: PairBatch, caps) -> tuple[Geometry, dict]:
+        g, stats = self.primary.rows(params, b, caps)
+        unsure = stats.pop("_unsure_rows")
+        rows = g.live & (b.deep[g.src] | unsure)
+        sub = PairBatch(mask=rows, kind=b.kind[g.src], x_a=b.x_a[g.src], q_a=b.q_a[g.src],
+                        x_b=b.x_b[g.src], q_b=b.q_b[g.src], d_a=b.d_a[g.src], d_b=b.d_b[g.src],
+                        deep=b.deep[g.src])
+        alt = jax.lax.cond(jnp.any(rows), lambda: self.secondary.rows(None, sub, caps)[0],
+                           lambda: jax.tree.map(jnp.zeros_like, g))
+        alt = Geometry(src=g.src, live=alt.live & rows, volume=alt.volume, area=alt.area,
+                       normal=alt.normal, point=alt.point, twist=jnp.zeros_like(g.twist))
+        return g.where(rows, alt), stats
+
+
+# ---- wall kernels -----------------------------------------------------------------------------
+@kernel("sphere_wall")
+@dataclass(frozen=True)
+class SphereWall:
+    """Analytic cap a plane cuts off a sphere; every entry, no buffer."""
+
+    buffers: tuple[str, ...] = ()
+    compacted: bool = False
+    differentiable: bool = True
+    host: bool = False
+    label: str = ""
+
+    def rows(self, params, b: WallBatch, caps) -> tuple[Geometry, dict]:
+        g = sphere.sphere_plane(b.x, 0.5 * b.d, b.wall_x, b.wall_n)
+        return geometry(jnp.arange(b.mask.shape[0]), g["flag"] & b.mask, g["volume"], g["area"],
+                        -b.wall_n, g["point"]), {}
+
+
+@kernel("exact_wall")
+@dataclass(frozen=True)
+class ExactWall:
+    """The mesh clipped by the plane in pure JAX (exact to round-off), on compacted entries."""
+
+    shape: Any
+    buffers: tuple[str, ...] = ("walls",)
+    compacted: bool = True
+    differentiable: bool = True
+    host: bool = False
+    label: str = ""
+
+    def rows(self, params, b: WallBatch, caps) -> tuple[Geometry, dict]:
+        g = exact.plane_rows(self.shape, b.x, b.q, b.d, b.wall_x, b.wall_n)
+        point = wall_point(g["point"], b.wall_x, b.wall_n)
+        return geometry(jnp.arange(b.mask.shape[0]), g["flag"] & b.mask, g["volume"], g["area"],
+                        -b.wall_n, point), {"_unsure_rows": jnp.zeros_like(b.mask)}
+
+
+@kernel("neural_wall")
+@dataclass(frozen=True)
+class NeuralWall:
+    """The particle-wall nets on compacted entries; verdicts max(p, 1 - p) below `confidence`
+    are flagged unsure."""
+
+    graphdef: Any
+    confidence: float = 0.0
+    buffers: tuple[str, ...] = ("walls",)
+    compacted: bool = True
+    differentiable: bool = True
+    host: bool = False
+    label: str = ""
+
+    def rows(self, params, b: WallBatch, caps) -> tuple[Geometry, dict]:
+        g = neural.plane_rows(self.graphdef, params, b.x, b.q, b.d, b.wall_x, b.wall_n)
+        unsure = b.mask & (jnp.abs(g["p"] - 0.5) < self.confidence - 0.5)
+        point = wall_point(g["point"], b.wall_x, b.wall_n)
+        return geometry(jnp.arange(b.mask.shape[0]), g["flag"] & b.mask, g["volume"], g["area"],
+                        -b.wall_n, point), {"unsure": jnp.sum(unsure), "_unsure_rows": unsure}
+
+
+@kernel("fallback_wall")
+@dataclass(frozen=True)
+class FallbackWall:
+    """Wall rows beyond the primary's range or unsure go to the secondary (mesh clipping)."""
+
+    primary: Any
+    secondary: Any
+    buffers: tuple[str, ...] = ("walls",)
+    compacted: bool = True
+    differentiable: bool = True
+    host: bool = False
+
+    @property
+    def label(self) -> str:
+        return self.primary.label
+
+    def rows(self, params, b: WallBatch, caps) -> tuple[Geometry, dict]:
+        g, stats = self.primary.rows(params, b, caps)
+        rows = b.mask & (b.deep | stats.pop("_unsure_rows"))
+        alt = jax.lax.cond(jnp.any(rows), lambda: self.secondary.rows(None, b, caps)[0],
+                           lambda: jax.tree.map(jnp.zeros_like, g))
+        return g.where(rows, alt), stats

@@ -1,0 +1,165 @@
+"""The extension points through the public API: a geometry kernel and a contact-law part
+registered by a user, the contact rows a step returns, the compile cache's key, and a rollout
+that blows up."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import numpy as np
+import pytest
+
+from jaxdem.contact import sphere as sphere_geometry
+from jaxdem.contact.kernels import KERNELS, PairBatch, kernel
+from jaxdem.contact.rows import geometry
+from jaxdem.engine import law
+from jaxdem.engine.scene import Scene, Simulation, SimulationError
+from jaxdem.shapes import sphere
+
+D = 0.01
+
+
+@kernel("toy_spheres")
+@dataclass(frozen=True)
+class ToySpheres:
+    """Mesh particles seen as spheres of their d_eq: a geometry kernel written outside the engine."""
+
+    buffers: tuple[str, ...] = ()
+    differentiable: bool = True
+    host: bool = False
+    label: str = ""
+
+    @classmethod
+    def for_pair(cls, species_a, species_b, label: str) -> "ToySpheres":
+        return cls(label=label)
+
+    def rows(self, params, b: PairBatch, caps):
+        g = sphere_geometry.sphere_pair(b.x_a, b.x_b, 0.5 * b.d_a, 0.5 * b.d_b)
+        return geometry(np.arange(b.mask.shape[0]), g["flag"] & b.mask, g["volume"], g["area"],
+                        g["normal"], g["point"]), {}
+
+
+def _collision(add, backend: str, law_parts=law.DEFAULT):
+    sc = Scene(gravity=(0, 0, 0), kn=1e14, damping=0.0, law=law_parts)
+    add(sc, [[0.0, 0, 0], [1.02 * D, 0, 0]], [[0.2, 0, 0], [-0.2, 0, 0]])
+    sim = Simulation(sc, dt=1e-6, backend=backend)
+    out = sim.run(6000, chunk=2000, log=lambda *_: None)
+    return sim, out
+
+
+def test_a_registered_kernel_runs_a_scene_like_the_built_in_one():
+    """Two mesh spheres through the toy kernel collide as analytic spheres do: the same
+    trajectory, momentum kept, the bounce elastic."""
+    assert KERNELS["toy_spheres"] is ToySpheres
+    mesh = sphere(400)
+    with jax.enable_x64(True):
+        toy, out = _collision(lambda sc, x, v: sc.add_particles(mesh, D, x, velocities=v), "toy_spheres")
+        ref, _ = _collision(lambda sc, x, v: sc.add_spheres(D, x, velocities=v), "auto")
+    assert toy.model.table.pair == (ToySpheres(),)
+    assert out["contacts_pp"].max() == 1 and out["contacts_pp"][-1] == 0  # they met and parted
+    v = np.asarray(toy.state.v)
+    np.testing.assert_allclose(v.sum(0), 0.0, atol=1e-14)
+    np.testing.assert_allclose(v[:, 0], [-0.2, 0.2], rtol=1e-3)  # elastic: velocities swapped
+    np.testing.assert_allclose(np.asarray(toy.state.x), np.asarray(ref.state.x), rtol=0, atol=1e-12)
+
+
+def test_an_unknown_backend_names_the_choices():
+    sc = Scene()
+    sc.add_particles(sphere(400), D, [[0, 0, 0], [2 * D, 0, 0]])
+    with pytest.raises(ValueError, match="unknown backend 'nope'.*toy_spheres"):
+        Simulation(sc, dt=1e-6, backend="nope")
+
+
+@law.part("frictionless")
+def _frictionless(c: law.Contact, f: law.Force) -> law.Force:
+    """A law part registered by a user: no tangential force."""
+    return f._replace(ft=0.0 * f.ft)
+
+
+def _sliding_sphere(law_parts, mu: float):
+    sc = Scene(gravity=(0, 0, -9.81), kn=1e14, kt=3e9, mu=mu, damping=0.0, law=law_parts)
+    sc.add_spheres(D, [[0, 0, 0.4995 * D]], velocities=[[0.05, 0, 0]])
+    sc.add_wall((0, 0, 0), (0, 0, 1))
+    sim = Simulation(sc, dt=2e-6)
+    sim.run(2000, chunk=1000, log=lambda *_: None)
+    return sim
+
+
+def test_law_parts_compose_and_report_their_energy():
+    """A sphere sliding on a floor: friction slows it; a registered part that removes the
+    tangential force leaves it sliding as mu = 0 does; the normal part's energy is kn V^2 / 2 and
+    the spring's |F_t|^2 / (2 kt A), per contact row."""
+    with jax.enable_x64(True):
+        rough = _sliding_sphere(law.DEFAULT, 0.5)
+        smooth = _sliding_sphere(law.DEFAULT, 0.0)
+        toy = _sliding_sphere(law.DEFAULT + ("frictionless",), 0.5)
+    assert float(rough.state.v[0, 0]) < 0.95 * 0.05  # friction brakes it (it starts to roll)
+    assert float(smooth.state.v[0, 0]) == pytest.approx(0.05, rel=1e-9)
+    np.testing.assert_allclose(np.asarray(toy.state.v), np.asarray(smooth.state.v), atol=1e-12)
+    c = rough.contacts()["pb"]
+    assert len(c["fn"]) == 1 and set(c["energy"]) == {"normal", "tangential", "coulomb"}
+    r = rough.rows["pb"]
+    live = np.asarray(r.live)
+    vol, area = np.asarray(r.geo.volume)[live], np.asarray(r.geo.area)[live]
+    np.testing.assert_allclose(c["energy"]["normal"], 0.5 * 1e14 * vol ** 2, rtol=1e-12)
+    np.testing.assert_allclose(c["energy"]["tangential"],
+                               np.sum(c["ft"] ** 2, 1) / (2 * 3e9 * area), rtol=1e-12)
+    assert c["energy"]["tangential"][0] > 0 and c["energy"]["coulomb"][0] == 0
+    np.testing.assert_allclose(c["fn"], 1e14 * vol * area, rtol=1e-12)
+    with pytest.raises(ValueError, match="unknown contact-law part.*'sticky'"):
+        _sliding_sphere(("normal", "sticky"), 0.3)
+
+
+def test_the_step_returns_the_rows_a_fresh_evaluation_would_give():
+    """contacts() reads the rows of the last step: they are the geometry of the final state (a
+    fresh evaluation of it gives the same bodies, normals, points and normal forces)."""
+    from jaxdem.engine.step import evaluate
+
+    rng = np.random.default_rng(2)
+    grid = np.stack(np.meshgrid(*[np.arange(3)] * 3, indexing="ij"), -1).reshape(-1, 3) * 1.01 * D
+    with jax.enable_x64(True):
+        sc = Scene(gravity=(0, 0, 0), kn=1e14, kt=1e9, mu=0.5, damping=0.0)
+        sc.add_spheres(D, grid, velocities=rng.normal(0, 0.2, (27, 3)))
+        sim = Simulation(sc, dt=2e-6)
+        sim.run(700, chunk=700, log=lambda *_: None)
+        got = sim.contacts()["pp"]
+        _, rows = jax.jit(evaluate, static_argnums=3)(sim.model, sim.state, sim.nbrs, sim.caps)
+    r = rows["pp"]
+    live = np.asarray(r.live)
+    assert 3 <= live.sum() == len(got["fn"])
+    for key, fresh in (("i", r.i), ("j", r.j), ("normal", r.geo.normal), ("point", r.geo.point),
+                       ("fn", r.fn)):
+        np.testing.assert_array_equal(got[key], np.asarray(fresh)[live])
+
+
+def test_a_per_wall_friction_after_a_scalar_one_compiles_anew():
+    """set_material(wall_mu=[...]) after a run with one wall friction changes the Model's
+    structure: the runner compiles for it instead of reusing the scalar's program, and the
+    per-wall value acts (the floor becomes frictional, the side wall stays smooth)."""
+    with jax.enable_x64(True):
+        sc = Scene(gravity=(0, 0, -9.81), kn=1e14, kt=3e9, mu=0.5, damping=0.0, wall_mu=0.0)
+        sc.add_spheres(D, [[0.0, 0, 0.4995 * D]], velocities=[[0.05, 0, 0]])
+        sc.add_wall((0, 0, 0), (0, 0, 1))
+        sc.add_wall((0.2, 0, 0), (-1, 0, 0))
+        sim = Simulation(sc, dt=2e-6)
+        sim.run(500, chunk=500, log=lambda *_: None)
+        v0 = float(sim.state.v[0, 0])
+        assert v0 == pytest.approx(0.05, rel=1e-6)  # frictionless floor: still sliding
+        sim.set_material(wall_mu=[0.5, 0.0])
+        sim.run(2000, chunk=500, log=lambda *_: None)
+    assert float(sim.state.v[0, 0]) < 0.9 * v0
+    assert len(sim._chunks) == 2
+
+
+def test_a_rollout_that_blows_up_raises_without_growing_the_domain():
+    """A grain launched out of the neighbour domain while a rollout is sized raises at once,
+    naming the cause; the domain is not grown after it."""
+    sc = Scene(gravity=(0, 0, 0))
+    sc.add_spheres(0.01, [[0.0, 0.0, 0.0], [0.03, 0.0, 0.0]], velocities=[[0, 0, 0], [500.0, 0, 0]])
+    with jax.enable_x64(True):
+        sim = Simulation(sc, dt=1e-5)
+        before = np.copy(sim.domain[1] - sim.domain[0])
+        with pytest.raises(SimulationError, match="speed above 100.0 m/s after a rollout of 2000 steps"):
+            sim.rollout(2000, log=lambda *_: None)
+        assert np.array_equal(sim.domain[1] - sim.domain[0], before)
