@@ -3,7 +3,7 @@
 `jnp.linalg.norm` has a NaN gradient at 0, and `jnp.where` does not stop it: the untaken branch's
 NaN times a zero cotangent is still NaN. Padding rows, tangential springs that have not yet
 formed and the slots of absent pairs are zero vectors, so every norm on the differentiable path
-(`jax.grad` through a run, DESIGN §5) goes through these.
+(`jax.grad` through a run, docs/PHYSICS.md §5) goes through these.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Analytic contact geometry of spheres (the `sphere` backend, DESIGN §5): the lens of two
+"""Analytic contact geometry of spheres (the `sphere` backend, docs/PHYSICS.md §5): the lens of two
 overlapping spheres and the cap a plane cuts off a sphere, in pure JAX.
 
 Fields match the exact and neural backends: volume V, contact area A = |S| (the area of the

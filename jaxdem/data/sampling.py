@@ -1,4 +1,4 @@
-"""The paper's sampling of contact poses (Sec. 2.5, DESIGN §4), in the object's canonical frame.
+"""The paper's sampling of contact poses (Sec. 2.5, docs/PHYSICS.md §4), in the object's canonical frame.
 
 Particle-particle: centre distance r uniform in [r_lower, r_upper], where r_lower is reached when
 the inner spheres (0.9 r_inner) touch and r_upper when the bounding spheres touch; direction

@@ -1,4 +1,4 @@
-"""Static Model and dynamic State of a DEM scene (the MJX split, DESIGN §5), both pytrees.
+"""Static Model and dynamic State of a DEM scene (the MJX split, docs/PHYSICS.md §5), both pytrees.
 
 Model: what does not change during a run — per-particle mass, principal inertia, size d_eq and
 bounding radius, materials, gravity, dt, wall normals, and the static choice of contact backends

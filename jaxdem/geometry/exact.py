@@ -1,4 +1,4 @@
-"""Exact contact geometry between meshes with manifold3d ("GeoDEM", DESIGN §3).
+"""Exact contact geometry between meshes with manifold3d ("GeoDEM", docs/PHYSICS.md §2).
 
 For a pair, O = A ∩ B is computed by a mesh Boolean in A's canonical unit frame. The faces of O
 that come from B's surface (manifold3d keeps face provenance: `run_original_id`) give

@@ -1,4 +1,4 @@
-"""Flax (nnx) contact nets: normalised MLPs and target transforms (DESIGN §4).
+"""Flax (nnx) contact nets: normalised MLPs and target transforms (docs/PHYSICS.md §4).
 
 Per interaction kind a classifier (LogSoftmax over {no contact, contact}) and a regressor
 (linear output) on the features of `features.py` (pose, 6D rotation, gap features from the

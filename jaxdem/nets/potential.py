@@ -1,7 +1,7 @@
 """Energy-conserving neural contact: a potential net whose gradient gives the contact geometry.
 
 The net predicts a signed root volume s(pose) of B's pose in A's unit frame, and the overlap is
-V = max(s, 0)^2. The exact derivatives of the overlap (DESIGN §3) are dV/du_B = S and
+V = max(s, 0)^2. The exact derivatives of the overlap (docs/PHYSICS.md §2) are dV/du_B = S and
 dV/dtheta_B = G, so everything the contact law needs follows from s and its gradient:
 
     S = 2 s+ ds/dp,   G_c = 2 s+ ds/dtheta   (theta: a small rotation of B about its centroid),

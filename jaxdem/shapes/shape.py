@@ -1,4 +1,4 @@
-"""`Shape`: a particle's watertight triangle mesh in the canonical frame (DESIGN §2).
+"""`Shape`: a particle's watertight triangle mesh in the canonical frame (docs/PHYSICS.md §1).
 
 Canonical frame: centroid at the origin, principal axes of inertia along x, y, z with ascending
 principal moments, scaled so the volume-equivalent diameter d_eq is 1. Every later stage (exact
