@@ -36,7 +36,7 @@ MODELS = {"exact": ("exact", None), "regressor": ("neural", "sand-fast"),
 
 def simulation(model: str, x, q, side: float):
     """The packing (positions x, quaternions q) in its box, with the paper's parameters."""
-    from jaxdem.engine.scene import Scene, Simulation
+    from jaxdem.engine import Scene, Simulation
     from jaxdem.nets import load_nets
     from jaxdem.shapes import sand
 

@@ -83,9 +83,9 @@ def profile(nets: str | None) -> dict:
         t = {
             "step, in a scan of 50 (per step)": _median_time(scan, s, nb, reps=5) / steps,
             "step, one jitted call": _median_time(jax.jit(lambda st, n_: step(m, st, n_, caps)), s, nb),
-            "neighbour list check": _median_time(jax.jit(lambda x, n_: n_.update(x - m.domain_lo)), s.x, nb),
+            "neighbour list check": _median_time(jax.jit(lambda x, n_: n_.update(x)), s.x, nb),
             "neighbour list rebuild": _median_time(
-                jax.jit(lambda x, n_: n_.update(x - m.domain_lo + sim.skin)), s.x, nb),
+                jax.jit(lambda x, n_: n_.update(x + sim.skin)), s.x, nb),
             "evaluate (all forces)": _median_time(jax.jit(lambda st, n_: evaluate(m, st, n_, caps)), s, nb),
             "pair forces": _median_time(jax.jit(lambda st, idx: pair_forces(m, st, idx, omega, cap)), s, nb.idx),
             "wall forces": _median_time(jax.jit(lambda st: wall_forces(m, st, omega, cap)), s),

@@ -20,6 +20,8 @@ from dataclasses import replace
 import jax
 import numpy as np
 
+from jaxdem.contact.table import with_confidence
+
 
 def settle(confidence: float, steps: int, audit_at: tuple[int, ...] = (), nets_name="sand-fast"):
     from jaxdem.nets import load_nets
@@ -30,7 +32,7 @@ def settle(confidence: float, steps: int, audit_at: tuple[int, ...] = (), nets_n
     nets = load_nets(nets_name)
     with jax.enable_x64(True):
         sim, _ = packing.build(cfg, "neural", nets)  # fallback="exact": out-of-range contacts
-        sim.model = replace(sim.model, confidence=confidence)
+        sim.model = replace(sim.model, table=with_confidence(sim.model.table, confidence))
         sim.run(500, chunk=500, log=lambda *_: None)  # compile and the first 10 ms
         audits, counts = [], {"out_of_range": 0, "unsure": 0}
         done, seconds = 500, 0.0

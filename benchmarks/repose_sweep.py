@@ -25,13 +25,14 @@ import numpy as np
 
 def packed_column(nets: str, log=print):
     """The quick column collapse's Simulation after its packing stage, gate removed."""
+    from jaxdem.contact.table import without_fallback
     from jaxdem.nets import load_nets
     from scenarios import column_collapse, packing
     from scenarios.common import config
 
     cfg = config(column_collapse.PRESETS, "quick", "neural", nets, seed=0)
     sim, shapes = packing.build(cfg, "neural", load_nets(nets))
-    sim.model = replace(sim.model, fallback=None)  # rollouts are pure JAX
+    sim.model = replace(sim.model, table=without_fallback(sim.model.table))  # pure JAX rollouts
     t0 = time.perf_counter()
     sim.run(int(round(cfg["duration"] / cfg["dt"])), chunk=cfg["every"], log=lambda *_: None)
     log(f"packed {cfg['n']} grains in {time.perf_counter() - t0:.0f} s")
@@ -60,7 +61,7 @@ def sweep(members: int, mu_min: float, mu_max: float, collapse: float, nets: str
         mus = jnp.linspace(mu_min, mu_max, members)
         # buffers and the neighbour domain are sized by a forward run of the lowest friction,
         # whose grains spread the farthest
-        sim.model = replace(sim.model, mu=mus[0], wall_mu=mus[0])
+        sim.model = sim.model.set(mu=mus[0], wall_mu=mus[0])
         run = sim.rollout(steps, remat=False, log=log)
         model, state = sim.model, sim.state
         batched = jax.jit(lambda m, s: ensemble(run, m, s, mu=mus, wall_mu=mus))
@@ -75,7 +76,7 @@ def sweep(members: int, mu_min: float, mu_max: float, collapse: float, nets: str
         t_seq = None
         if sequential:
             single = jax.jit(lambda m, s: run(m, s))
-            one = lambda k: single(replace(model, mu=mus[k], wall_mu=mus[k]), state)  # noqa: E731
+            one = lambda k: single(model.set(mu=mus[k], wall_mu=mus[k]), state)  # noqa: E731
             jax.block_until_ready(one(0).x)  # compile
             t0 = time.perf_counter()
             for k in range(members):

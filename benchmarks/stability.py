@@ -22,7 +22,7 @@ import numpy as np
 
 from common import machine
 
-from jaxdem.engine.scene import Scene, Simulation, SimulationError, critical_dt, lens_depth
+from jaxdem.engine import Scene, Simulation, SimulationError, critical_dt, lens_depth
 from jaxdem.shapes import sand
 
 D = 0.01

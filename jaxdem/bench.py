@@ -40,7 +40,7 @@ def packed_simulation(backend: str, n: int, vertices: int, threads: int, dt: flo
     box of `side`; `nets`: a nets directory or shipped name (default: the shipped sand nets)."""
     import jax
 
-    from .engine.scene import Scene, Simulation
+    from .engine import Scene, Simulation
     from .nets import load_nets
     from .scenes.packed import packed_grains
     from .shapes import sand
@@ -140,7 +140,7 @@ def collision_scene(contact: str, side: int = 3, speed: float = 0.2, seed: int =
     import jax
     import numpy as np
 
-    from .engine.scene import Scene, Simulation
+    from .engine import Scene, Simulation
     from .nets import load_nets
     from .rotations import random_quaternions
     from .shapes import sand

@@ -24,7 +24,7 @@ KT = 3e9  # N/m^3, as the scenarios (scenarios/README.md): the paper's 1e5 never
 
 
 def _scene(backend: str, x, q, v, damping: float):
-    from .engine.scene import Scene
+    from .engine import Scene
     from .shapes import sand
 
     sc = Scene(gravity=(0.0, 0.0, -9.81), damping=damping, mu=0.3, kt=KT)
@@ -40,7 +40,7 @@ def gradient_scene(backend: str = "sphere", nets=None):
     """The Simulation of the derivative checks (float64; spheres or sand grains): grains A and
     B first settled on the floor (damped), then, undamped, A sent sliding along x at 0.2 m/s
     and C dropped at 0.3 m/s onto B from 0.2 mm above it."""
-    from .engine.scene import Simulation
+    from .engine import Simulation
     from .quaternions import quat_to_matrix
     from .shapes import sand
 
@@ -78,7 +78,7 @@ def check_gradients(backend: str = "sphere", steps: int = 1000, nets=None, seed:
         direction = jnp.asarray(np.random.default_rng(seed).normal(size=state0.v.shape))
 
         def f(mu, kn, dv):
-            final = run(replace(model0, mu=mu, wall_mu=mu, kn=kn), state0.replace(v=state0.v + dv))
+            final = run(model0.set(mu=mu, wall_mu=mu, kn=kn), state0.replace(v=state0.v + dv))
             return outcome(final), final.stats["overflow"]
 
         args = (model0.mu, model0.kn, jnp.zeros_like(state0.v))
@@ -147,7 +147,7 @@ def calibrate_friction(target_mu: float = 0.45, start_mu: float = 0.2, backend: 
         model0, state0 = sim.model, sim.state
 
         def distance(mu):
-            final = run(replace(model0, mu=mu, wall_mu=mu), state0)
+            final = run(model0.set(mu=mu, wall_mu=mu), state0)
             return final.x[0, 0] - state0.x[0, 0]
 
         measured = float(jax.jit(distance)(jnp.asarray(target_mu)))

@@ -10,7 +10,6 @@ one program; `ensemble_speedup` measures whether it pays against running members
 from __future__ import annotations
 
 import time
-from dataclasses import replace
 
 import jax
 import jax.numpy as jnp
@@ -23,16 +22,16 @@ def ensemble(run, model: Model, state: State, **fields) -> State:
     fields given as arrays of one value per member, e.g. ensemble(run, m, s, mu=mus)."""
     if not fields:
         raise ValueError("give at least one Model field per member, e.g. mu=jnp.linspace(0.1, 0.6, 16)")
-    bad = [k for k in fields if not hasattr(model, k)]
+    bad = [k for k in fields if k != "wall_mu" and not hasattr(model, k)]
     if bad:
         raise ValueError(f"Model has no field(s) {bad}")
     names = list(fields)
-    values = tuple(jnp.asarray(fields[k], getattr(model, k).dtype) for k in names)
+    values = tuple(jnp.asarray(fields[k], model.get(k).dtype) for k in names)
     if len({v.shape[0] for v in values}) != 1:
         raise ValueError("every field needs the same number of members")
 
     def member(vals):
-        return run(replace(model, **dict(zip(names, vals))), state)
+        return run(model.set(**dict(zip(names, vals))), state)
     return jax.vmap(member)(values)
 
 
@@ -41,8 +40,8 @@ def ensemble_speedup(run, model: Model, state: State, repeats: int = 3, **fields
     (one compiled single run, called per member), medians of `repeats`; compile excluded."""
     names = list(fields)
     batched = jax.jit(lambda m, s: ensemble(run, m, s, **fields))
-    single = jax.jit(lambda m, s, *v: run(replace(m, **dict(zip(names, v))), s))
-    members = [tuple(jnp.asarray(fields[k][i], getattr(model, k).dtype) for k in names)
+    single = jax.jit(lambda m, s, *v: run(m.set(**dict(zip(names, v))), s))
+    members = [tuple(jnp.asarray(fields[k][i], model.get(k).dtype) for k in names)
                for i in range(len(fields[names[0]]))]
     jax.block_until_ready(batched(model, state).x)
     jax.block_until_ready(single(model, state, *members[0]).x)

@@ -185,7 +185,7 @@ class Recorder:
                "unbalanced": analysis.unbalanced_force_ratio(net, fc),
                "fn_mean_pp": float(pp["fn"].mean()) if len(pp["fn"]) else 0.0,
                "contacts_pp": len(pp["fn"]), "contacts_pb": len(pb["fn"]),
-               "wall_x": np.asarray(s.wall_x), "wall_stress": self.sim.wall_stress()
+               "wall_x": np.asarray(s.walls.x), "wall_stress": self.sim.wall_stress()
                if m.n_walls else np.zeros(0)}
         row.update(self.extra(c))
         for k, val in row.items():
@@ -210,7 +210,7 @@ class Recorder:
         half = 0.75 * float(np.max(x.max(0) - x.min(0))) + 2 * float(np.max(np.asarray(m.d_eq)))
         names = write_frame(self.out / "vtk", len(self.frames), self.shapes, np.asarray(m.species),
                             np.asarray(m.d_eq), np.asarray(s.x), np.asarray(s.q), np.asarray(s.v),
-                            np.asarray(s.wall_x), np.asarray(m.wall_normal), np.asarray(s.wall_on),
+                            np.asarray(s.walls.x), np.asarray(m.walls.normal), np.asarray(s.walls.on),
                             self.sim.wall_stress() if m.n_walls else np.zeros(0), half)
         self.frames.append((float(s.t), names))
 

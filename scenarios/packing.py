@@ -30,7 +30,7 @@ def build(cfg: dict, backend: str, nets=None):
     """The Simulation of a packing: grains on a lattice above the floor of an open box of
     cfg["side"] (x) by cfg.get("width", side) (y), of the friction and tangential stiffness
     cfg["mu"], cfg["wall_mu"] (None: mu) and cfg["kt"] (MATERIAL: the paper's)."""
-    from jaxdem.engine.scene import Scene, Simulation
+    from jaxdem.engine import Scene, Simulation
 
     shape = sand(400)
     rng = np.random.default_rng(cfg["seed"])

@@ -34,7 +34,7 @@ D_EQ, STRESS, MU, TOP = 0.01, 1e5, 0.3, 5
 
 
 def build(cfg: dict, backend: str, nets=None):
-    from jaxdem.engine.scene import Scene, Simulation
+    from jaxdem.engine import Scene, Simulation
 
     shape = sand(400)
     rng = np.random.default_rng(cfg["seed"])
@@ -59,7 +59,7 @@ def cell(wall_x: np.ndarray) -> np.ndarray:
 class _Triaxial(Recorder):
     def extra(self, contacts: dict) -> dict:
         s = self.sim.wall_stress()
-        sides = cell(np.asarray(self.sim.state.wall_x))
+        sides = cell(np.asarray(self.sim.state.walls.x))
         sig = np.array([0.5 * (s[0] + s[1]), 0.5 * (s[2] + s[3]), 0.5 * (s[4] + s[5])])
         p = sig.mean()
         solid = float(np.sum(np.asarray(self.sim.model.mass))) / RHO
@@ -74,8 +74,8 @@ def love_weber(rec: Recorder) -> np.ndarray:
     point is the line's point nearest the centroid, which is no lever)."""
     s = rec.sim.state
     c = rec.sim.contacts()
-    x, wx = np.asarray(s.x), np.asarray(s.wall_x)
-    wn = np.asarray(rec.sim.model.wall_normal)
+    x, wx = np.asarray(s.x), np.asarray(s.walls.x)
+    wn = np.asarray(rec.sim.model.walls.normal)
     pp, pb = c["pp"], c["pb"]
     f = pp["fn"][:, None] * pp["normal"] + pp["ft"]
     fw = -pb["fn"][:, None] * pb["normal"] + pb["ft"]

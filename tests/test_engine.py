@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from jaxdem.quaternions import quat_to_matrix
-from jaxdem.engine.scene import Scene, Simulation, SimulationError, critical_dt
+from jaxdem.engine import Scene, Simulation, SimulationError, critical_dt
 from jaxdem.shapes import sand
 
 D = 0.01  # m
@@ -71,7 +71,7 @@ def test_sphere_resting_on_a_plane_carries_its_weight():
     sim.run(20_000, chunk=5000)
     s = sim.state
     assert abs(float(s.v[0, 2])) < 1e-6
-    np.testing.assert_allclose(float(s.wall_force[0, 2]), -M * 9.81, rtol=1e-3)  # kn V A = m g
+    np.testing.assert_allclose(float(s.walls.force[0, 2]), -M * 9.81, rtol=1e-3)  # kn V A = m g
     # the overlap that carries it: kn V A = m g for the cap at depth delta
     delta = 0.5 * D - float(s.x[0, 2])
     r = 0.5 * D
@@ -199,7 +199,7 @@ def settled_grain():
 def test_neural_grain_resting_on_a_plane_carries_its_weight(settled_grain):
     s, m = settled_grain.state, float(settled_grain.model.mass[0])
     assert np.linalg.norm(np.asarray(s.v[0])) < 1e-4
-    np.testing.assert_allclose(-float(s.wall_force[0, 2]), m * 9.81, rtol=1e-2)  # kn V A = m g
+    np.testing.assert_allclose(-float(s.walls.force[0, 2]), m * 9.81, rtol=1e-2)  # kn V A = m g
 
 
 def test_grain_on_a_gentle_incline_holds(settled_grain):
@@ -343,9 +343,9 @@ def test_servo_wall_holds_its_target_stress_and_a_removed_wall_lets_go():
     sc.add_wall((0, 0, 1.02 * D), (0, 0, -1), servo_stress=target, servo_area=area, servo_gain=2e-4)
     sim = Simulation(sc, dt=1e-5)
     sim.run(60_000, chunk=20_000)
-    lid = -float(np.dot(np.asarray(sim.state.wall_force[1]), [0, 0, -1]))
+    lid = -float(np.dot(np.asarray(sim.state.walls.force[1]), [0, 0, -1]))
     assert lid == pytest.approx(target * area, rel=1e-2)
-    np.testing.assert_allclose(float(sim.state.wall_force[0, 2]), -target * area, rtol=1e-2)
+    np.testing.assert_allclose(float(sim.state.walls.force[0, 2]), -target * area, rtol=1e-2)
 
     sc = Scene(gravity=(9.81, 0, 0), damping=0.0, kt=0.0)
     sc.add_spheres(D, [[-0.5 * D, 0, 0]])
@@ -419,7 +419,7 @@ def test_triaxial_stress_path_isotropic_then_constant_axial_velocity():
         np.testing.assert_allclose(s[:4], 1e5, rtol=0.03)
         axial.append(s[5])
     assert np.all(np.diff(axial) > 0) and axial[-1] > 1.5e5
-    assert float(sim.state.wall_v[5, 2]) == -0.02 and float(sim.state.wall_v[1, 0]) != 0
+    assert float(sim.state.walls.v[5, 2]) == -0.02 and float(sim.state.walls.v[1, 0]) != 0
 
 
 def test_cli_bench_cundall_prints_json_and_caches_the_packing(tmp_path, monkeypatch, capsys):

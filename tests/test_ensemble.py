@@ -11,15 +11,13 @@ from jaxdem.ensemble import ensemble
 
 
 def test_a_vmapped_friction_ensemble_equals_its_members_run_one_by_one():
-    from dataclasses import replace
-
     with jax.enable_x64(True):
         sim = gradient_scene("sphere")
         run = sim.rollout(1000, remat=False, log=lambda *_: None)
         mus = jnp.array([0.1, 0.25, 0.4, 0.5])  # all still sliding at 10 ms: 2 v0 / (7 mu g) > t
         batch = jax.jit(lambda: ensemble(run, sim.model, sim.state, mu=mus, wall_mu=mus))()
         assert not np.any(np.asarray(batch.stats["overflow"]))
-        one = jax.jit(lambda mu: run(replace(sim.model, mu=mu, wall_mu=mu), sim.state))
+        one = jax.jit(lambda mu: run(sim.model.set(mu=mu, wall_mu=mu), sim.state))
         for k, mu in enumerate(mus):
             np.testing.assert_allclose(np.asarray(batch.x[k]), np.asarray(one(mu).x), rtol=0, atol=1e-12)
         slide = np.asarray(batch.x[:, 0, 0] - sim.state.x[0, 0])

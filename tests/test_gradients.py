@@ -41,7 +41,7 @@ def test_checkpointing_the_step_keeps_one_state_per_step():
 
 def test_the_exact_backend_refuses_gradients_by_name():
     from jaxdem.contact.exact import NotDifferentiable, pair_geometry
-    from jaxdem.engine.scene import Scene, Simulation
+    from jaxdem.engine import Scene, Simulation
     from jaxdem.shapes import sand
 
     shape = sand(400)
@@ -64,7 +64,7 @@ def test_the_exact_backend_refuses_gradients_by_name():
 
 
 def test_the_exact_fallback_must_be_off_to_differentiate():
-    from jaxdem.engine.scene import Scene, Simulation
+    from jaxdem.engine import Scene, Simulation
     from jaxdem.shapes import sand
 
     sc = Scene(gravity=(0, 0, -9.81))

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxdem.engine.scene import Scene, Simulation
+from jaxdem.engine import Scene, Simulation
 from jaxdem.geometry import exact_pair_contacts
 from jaxdem.nets import pretrained
 from jaxdem.shapes import sand

@@ -7,7 +7,7 @@ import pytest
 
 from jaxdem.data import generate_dataset, load_dataset
 from jaxdem.data.sampling import pp_bounds
-from jaxdem.engine.scene import Scene, Simulation
+from jaxdem.engine import Scene, Simulation
 from jaxdem.geometry import exact_pair_contacts
 from jaxdem.nets import ContactNets, NetConfig, TrainConfig, evaluate, train
 from jaxdem.shapes import sand

@@ -10,7 +10,7 @@ import pytest
 
 from jaxdem.bench import energy
 from jaxdem.engine.rollout import cast_nets
-from jaxdem.engine.scene import Scene, Simulation
+from jaxdem.engine import Scene, Simulation
 from jaxdem.engine.step import evaluate
 from jaxdem.nets import pretrained
 from jaxdem.quaternions import quat_mul

@@ -164,10 +164,10 @@ def test_the_collapse_runs_with_its_own_contact_law_settings():
         return packing.build(cfg, "exact")[0].model
 
     m = model(mu=0.6, wall_mu=0.0, kt=3e7)
-    assert (float(m.mu), float(m.wall_mu), float(m.kt)) == (0.6, 0.0, 3e7)
+    assert (float(m.mu), float(m.walls.mu), float(m.kt)) == (0.6, 0.0, 3e7)
     m = model(mu=0.5)
-    assert (float(m.mu), float(m.wall_mu), float(m.kt)) == (0.5, 0.5, KT)
+    assert (float(m.mu), float(m.walls.mu), float(m.kt)) == (0.5, 0.5, KT)
     sides = [0.0, 0.0, 0.0, 0.0, 0.3]  # x-, x+, y-, y+ frictionless, the floor not
-    assert np.asarray(model(wall_mu=sides).wall_mu).tolist() == sides
+    assert np.asarray(model(wall_mu=sides).walls.mu).tolist() == sides
     with pytest.raises(ValueError, match="unknown setting"):
         model(friction=0.5)

@@ -12,8 +12,9 @@ wall entries of its species; no name of a backend is compared in traced code.
 `stats` holds counts: "need_<buffer>" (entries a compacted buffer had to hold: the runner grows
 it and reruns the chunk when a need exceeds its capacity), "unsure" (low-confidence verdicts).
 A new kernel is a class here (or anywhere) with these attributes and `rows`, registered with
-`@kernel("name")`; `buffers` names the capacities it needs, `differentiable` and `host` say
-whether a run through it has a derivative and whether it calls the host.
+`@kernel("name")`; `buffers` names the capacities it needs, `differentiable` says whether a
+run through it has a derivative (False for a kernel that calls the host), and `twists` (default
+False) that its rows carry a twist couple.
 """
 
 from __future__ import annotations
@@ -25,7 +26,6 @@ import jax
 import jax.numpy as jnp
 
 from . import exact, neural, sphere
-from .buffer import compact
 from .rows import Geometry, geometry
 
 Array = jax.Array
@@ -97,7 +97,6 @@ class SpherePair:
 
     buffers: tuple[str, ...] = ()
     differentiable: bool = True
-    host: bool = False
     label: str = ""
 
     def rows(self, params, b: PairBatch, caps) -> tuple[Geometry, dict]:
@@ -116,7 +115,6 @@ class ExactPair:
     workers: int = 2
     buffers: tuple[str, ...] = ()
     differentiable: bool = False
-    host: bool = True
     label: str = ""
 
     def rows(self, params, b: PairBatch, caps) -> tuple[Geometry, dict]:
@@ -138,7 +136,6 @@ class NeuralPair:
     confidence: float = 0.0
     buffers: tuple[str, ...] = ("candidates", "contacts")
     differentiable: bool = True
-    host: bool = False
     label: str = ""
 
     def rows(self, params, b: PairBatch, caps) -> tuple[Geometry, dict]:
@@ -162,8 +159,8 @@ class PotentialPair:
     graphdef: Any
     buffers: tuple[str, ...] = ("candidates",)
     differentiable: bool = True
-    host: bool = False
     label: str = ""
+    twists: bool = True  # its rows carry a twist couple
 
     def rows(self, params, b: PairBatch, caps) -> tuple[Geometry, dict]:
         cap = caps[buffer_name("candidates", self.label)]
@@ -185,11 +182,14 @@ class FallbackPair:
     secondary: Any
     buffers: tuple[str, ...] = ()
     differentiable: bool = False
-    host: bool = True
 
     @property
     def label(self) -> str:
         return self.primary.label
+
+    @property
+    def twists(self) -> bool:
+        return getattr(self.primary, "twists", False)
 
     def __post_init__(self):
         object.__setattr__(self, "buffers", self.primary.buffers)
@@ -217,7 +217,6 @@ class SphereWall:
     buffers: tuple[str, ...] = ()
     compacted: bool = False
     differentiable: bool = True
-    host: bool = False
     label: str = ""
 
     def rows(self, params, b: WallBatch, caps) -> tuple[Geometry, dict]:
@@ -235,7 +234,6 @@ class ExactWall:
     buffers: tuple[str, ...] = ("walls",)
     compacted: bool = True
     differentiable: bool = True
-    host: bool = False
     label: str = ""
 
     def rows(self, params, b: WallBatch, caps) -> tuple[Geometry, dict]:
@@ -256,7 +254,6 @@ class NeuralWall:
     buffers: tuple[str, ...] = ("walls",)
     compacted: bool = True
     differentiable: bool = True
-    host: bool = False
     label: str = ""
 
     def rows(self, params, b: WallBatch, caps) -> tuple[Geometry, dict]:
@@ -277,7 +274,6 @@ class FallbackWall:
     buffers: tuple[str, ...] = ("walls",)
     compacted: bool = True
     differentiable: bool = True
-    host: bool = False
 
     @property
     def label(self) -> str:

@@ -14,7 +14,7 @@ driver's dispatch table, keyed by species instead of geometry type).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 from ..shapes import Shape
@@ -134,3 +134,20 @@ def custom_kernel(backend: str):
         raise ValueError(f"unknown backend {backend!r}: use auto, neural or exact, or a kernel "
                          f"registered with @kernel and a for_pair constructor ({known or 'none'})")
     return cls
+
+
+def without_fallback(table: Table) -> Table:
+    """The table with every fallback wrapper replaced by its primary kernel (a pure-JAX,
+    differentiable run of the same nets)."""
+    unwrap = lambda ks: tuple(getattr(k, "primary", k) for k in ks)  # noqa: E731
+    return replace(table, pair=unwrap(table.pair), wall=unwrap(table.wall))
+
+
+def with_confidence(table: Table, confidence: float) -> Table:
+    """The table with the nets' confidence threshold set to `confidence` (their unsure verdicts
+    go to the fallback's exact geometry)."""
+    def conf(k):
+        if hasattr(k, "primary") and hasattr(k.primary, "confidence"):
+            return replace(k, primary=replace(k.primary, confidence=float(confidence)))
+        return k
+    return replace(table, pair=tuple(map(conf, table.pair)), wall=tuple(map(conf, table.wall)))

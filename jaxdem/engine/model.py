@@ -19,6 +19,7 @@ import jax.numpy as jnp
 from ..contact.kernels import buffer_name
 from ..contact.table import Table
 from .law import DEFAULT as LAW
+from .walls import Walls, WallState
 
 Array = jax.Array
 
@@ -32,8 +33,8 @@ def _pytree(data: tuple[str, ...]):
     return wrap
 
 
-@_pytree(data=("species", "mass", "inertia", "d_eq", "r_bound", "r_trained", "kn", "kt", "mu", "wall_mu", "damping",
-               "gravity", "dt", "wall_normal", "servo_stress", "servo_area", "servo_span", "servo_gain", "domain_lo", "pp_params",
+@_pytree(data=("species", "mass", "inertia", "d_eq", "r_bound", "r_trained", "kn", "kt", "mu", "damping",
+               "gravity", "dt", "walls", "pp_params",
                "pb_params"))
 @dataclass(frozen=True)
 class Model:
@@ -49,16 +50,10 @@ class Model:
     kn: Array  # N/m^5: F = kn V A
     kt: Array  # N/m^3: dF_t = -kt A v_t dt
     mu: Array  # particle-particle friction coefficient
-    wall_mu: Array  # particle-wall friction coefficient: () or (W,), one per wall
     damping: Array  # local (Cundall) damping coefficient c
     gravity: Array  # (3,)
     dt: Array
-    wall_normal: Array  # (W, 3) unit normals pointing into the domain
-    servo_stress: Array  # (W,) target compressive stress (Pa) of servo walls; NaN: prescribed motion
-    servo_area: Array  # (W,) area the servo stress acts on (m^2), unless servo_span is set
-    servo_span: Array  # (W, 4) int32: walls (a, b, c, d) with area |ab| |cd| (a box face); -1: none
-    servo_gain: Array  # (W,) wall speed per unit stress error (m / (s Pa))
-    domain_lo: Array  # (3,) origin of the neighbour-list cell box (positions are shifted by it)
+    walls: Walls  # normals, friction and controllers of the plane walls (engine/walls.py)
     pp_params: Any = None  # per distinct pair kernel: its parameters (the nets' weights), a pytree
     pb_params: Any = None  # per distinct wall kernel
     table: Table = Table()  # the kernel tables (jaxdem.contact.table): static, hashable
@@ -68,9 +63,19 @@ class Model:
     def n(self) -> int:
         return self.mass.shape[0]
 
+    def get(self, name: str) -> Any:
+        """A field by name; "wall_mu" is the walls' friction (walls.mu)."""
+        return self.walls.mu if name == "wall_mu" else getattr(self, name)
+
+    def set(self, **fields) -> "Model":
+        """The Model with fields replaced (e.g. one ensemble member's); "wall_mu" sets walls.mu."""
+        if "wall_mu" in fields:
+            fields["walls"] = replace(self.walls, mu=fields.pop("wall_mu"))
+        return replace(self, **fields)
+
     @property
     def n_walls(self) -> int:
-        return self.wall_normal.shape[0]
+        return self.walls.n
 
     @property
     def pp_backend(self) -> str | None:
@@ -114,8 +119,8 @@ def _family(kernels: tuple) -> str | None:
     return _FAMILY.get(kernels[0].name, "neural")
 
 
-@_pytree(data=("x", "q", "v", "pi", "force", "torque", "hist_ij", "hist_f", "hist_w", "wall_x",
-               "wall_v", "wall_force", "wall_on", "t", "step", "stats"))
+@_pytree(data=("x", "q", "v", "pi", "force", "torque", "hist_ij", "hist_f", "hist_w", "walls",
+               "t", "step", "stats"))
 @dataclass(frozen=True)
 class State:
     x: Array  # (N, 3) centroid positions
@@ -127,10 +132,7 @@ class State:
     hist_ij: Array  # (2, P) the pair (i, j) of each neighbour slot whose spring hist_f holds
     hist_f: Array  # (P, 3) pair springs: tangential force on j
     hist_w: Array  # (N, W, 3) particle-wall springs: tangential force on the particle
-    wall_x: Array  # (W, 3) a point of each wall
-    wall_v: Array  # (W, 3) prescribed wall velocities
-    wall_force: Array  # (W, 3) force the particles exert on each wall
-    wall_on: Array  # (W,) 1.0 for a present wall, 0.0 once removed (column collapse)
+    walls: WallState  # points, velocities, reactions and presence of the walls
     t: Array
     step: Array
     stats: dict = field(default_factory=dict)  # per-step diagnostics (contacts, overflow counts)
@@ -139,11 +141,11 @@ class State:
         return replace(self, **kw)
 
 
-def zeros_state(x: Array, q: Array, v: Array, omega_body: Array, inertia: Array, wall_x: Array,
-                wall_v: Array, buffers: tuple[str, ...] = ()) -> State:
+def zeros_state(x: Array, q: Array, v: Array, omega_body: Array, inertia: Array,
+                walls: WallState, buffers: tuple[str, ...] = ()) -> State:
     """A State at rest in its history; angular momentum from a body-frame angular velocity;
     `buffers`: the Model's capacity names, whose needs each step reports."""
-    n, w = x.shape[0], wall_x.shape[0]
+    n, w = x.shape[0], walls.x.shape[0]
     z = jnp.zeros((n, 3), x.dtype)
     stats = {"contacts_pp": jnp.zeros((), jnp.int32), "contacts_pb": jnp.zeros((), jnp.int32),
              "elastic": jnp.zeros((), x.dtype),
@@ -152,6 +154,5 @@ def zeros_state(x: Array, q: Array, v: Array, omega_body: Array, inertia: Array,
     return State(x=x, q=q, v=v, pi=omega_body * inertia, force=z, torque=z,
                  hist_ij=jnp.full((2, 1), n, jnp.int32), hist_f=jnp.zeros((1, 3), x.dtype),
                  hist_w=jnp.zeros((n, w, 3), x.dtype),
-                 wall_x=wall_x, wall_v=wall_v, wall_force=jnp.zeros((w, 3), x.dtype),
-                 wall_on=jnp.ones((w,), x.dtype),
+                 walls=walls,
                  t=jnp.zeros((), x.dtype), step=jnp.zeros((), jnp.int32), stats=stats)

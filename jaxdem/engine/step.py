@@ -4,7 +4,7 @@ so analysis and recording never recompute geometry.
 
 Order (kick-drift-kick, docs/PHYSICS.md §2 and §5):
   1. half kick with the forces of the last evaluation; drift positions; free-rotor rotation
-     (symplectic splitting); walls move with their prescribed velocity;
+     (symplectic splitting); walls move at the velocity their controller gives;
   2. neighbour-list update (jax-md, ordered pairs i < j: each unordered pair once);
   3. contact geometry of the candidates that pass the bounding-sphere test, from the Model's
      kernel tables (each distinct kernel called once); then the contact law's parts
@@ -15,13 +15,15 @@ Order (kick-drift-kick, docs/PHYSICS.md §2 and §5):
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import jax
 import jax.numpy as jnp
 
 from ..contact.buffer import compact
 from ..contact.kernels import PairBatch, WallBatch, buffer_name
 from ..contact.rows import ContactRows, Geometry, concat
-from . import law
+from . import law, walls
 from .model import Model, State
 from .rigid import angular_velocity, free_rotation, to_body
 
@@ -113,11 +115,6 @@ def pair_geometry(model: Model, state: State, idx: Array, caps: dict):
     return geo.masked(), si[geo.src], sj[geo.src], stats
 
 
-def _twists(kernels: tuple) -> bool:
-    """Some kernel gives a twist couple (potential nets)."""
-    return any(getattr(getattr(k, "primary", k), "name", "") == "potential" for k in kernels)
-
-
 def pair_forces(model: Model, state: State, idx: Array, omega: Array, caps: dict):
     """Forces and torques (N, 3) of all particle-particle contacts, new springs, the contact
     rows and counts."""
@@ -135,7 +132,7 @@ def pair_forces(model: Model, state: State, idx: Array, omega: Array, caps: dict
     force = jnp.zeros((n, 3), force_j.dtype).at[j].add(force_j).at[i].add(-force_j)
     torque = jnp.zeros((n, 3), force_j.dtype).at[j].add(jnp.cross(rj, force_j)).at[i].add(
         jnp.cross(ri, -force_j))
-    if _twists(model.table.pair):  # potential nets: the moment's twist about the normal, a couple
+    if any(getattr(k, "twists", False) for k in model.table.pair):  # potential nets: the moment's twist about the normal, a couple
         couple = -model.kn * geo.volume[:, None] * geo.twist
         torque = torque.at[j].add(couple).at[i].add(-couple)
     hist_f = jnp.zeros_like(state.hist_f).at[jnp.where(geo.live, geo.src, idx.shape[1])].set(
@@ -150,8 +147,9 @@ def wall_geometry(model: Model, state: State, caps: dict):
     wall): (Geometry, particle and wall of each row, counts). Compacting kernels see the entries
     within a bounding radius of their species, the others every entry."""
     n, w, tb = model.n, model.n_walls, model.table
-    dist = jnp.sum((state.x[:, None, :] - state.wall_x[None]) * model.wall_normal[None], -1)
-    on = jnp.broadcast_to(state.wall_on[None] > 0, (n, w))
+    wx, wn = state.walls.x, model.walls.normal
+    dist = jnp.sum((state.x[:, None, :] - wx[None]) * wn[None], -1)
+    on = jnp.broadcast_to(state.walls.on[None] > 0, (n, w))
     near = on & (dist < model.r_bound[:, None])
     deep = (dist < model.r_trained[:, None]).reshape(-1)
     species = jnp.repeat(model.species, w)
@@ -169,7 +167,7 @@ def wall_geometry(model: Model, state: State, caps: dict):
             live = on.reshape(-1) & mine
         p, k = at // w, at % w
         batch = WallBatch(mask=live, x=state.x[p], q=state.q[p], d=model.d_eq[p],
-                          wall_x=state.wall_x[k], wall_n=model.wall_normal[k], deep=deep[at])
+                          wall_x=wx[k], wall_n=wn[k], deep=deep[at])
         geo, st = kern.rows(model.pb_params[g], batch, caps)
         parts.append(Geometry(src=at.astype(jnp.int32), live=geo.live, volume=geo.volume,
                               area=geo.area, normal=geo.normal, point=geo.point, twist=geo.twist))
@@ -185,9 +183,9 @@ def wall_forces(model: Model, state: State, omega: Array, caps: dict):
     geo, p, k, stats = wall_geometry(model, state, caps)
     nrm = geo.normal  # particle -> wall
     r = geo.point - state.x[p]
-    v_rel = state.v[p] + jnp.cross(omega[p], r) - state.wall_v[k]
+    v_rel = state.v[p] + jnp.cross(omega[p], r) - state.walls.v[k]
     v_t = v_rel - jnp.sum(v_rel * nrm, -1, keepdims=True) * nrm
-    mu = jnp.broadcast_to(model.wall_mu, (w,))[k]  # one coefficient, or one per wall
+    mu = jnp.broadcast_to(model.walls.mu, (w,))[k]  # one coefficient, or one per wall
     f, energy = law.apply(model.law, law.Contact(
         volume=geo.volume, area=geo.area, normal=nrm, v_t=v_t, spring=state.hist_w[p, k],
         live=geo.live, kn=model.kn, kt=model.kt, mu=mu, dt=model.dt))
@@ -226,33 +224,11 @@ def evaluate(model: Model, state: State, nbrs, caps: tuple = ()) -> tuple[State,
     if model.table.wall and model.n_walls:
         f, t, wf, hw, rows["pb"], diag = wall_forces(model, state, omega, cap)
         force, torque = force + f, torque + t
-        new.update(hist_w=hw, wall_force=wf)
+        new.update(hist_w=hw, walls=replace(state.walls, force=wf))
         add(diag)
     force = law.local_damping(force, state.v, model.damping)
     torque = law.local_damping(torque, omega, model.damping)
     return state.replace(force=force, torque=torque, stats=stats, **new), rows
-
-
-def servo_area(model: Model, state: State) -> Array:
-    """(W,) areas the servo stresses act on: fixed, or a box face's current side lengths (the
-    separations of the wall pairs in servo_span), so the stress stays right as the box deforms."""
-    sp = jnp.maximum(model.servo_span, 0)
-    sep = lambda a, b: jnp.abs(jnp.sum((state.wall_x[a] - state.wall_x[b]) * model.wall_normal[a], -1))  # noqa: E731
-    face = sep(sp[:, 0], sp[:, 1]) * sep(sp[:, 2], sp[:, 3])
-    return jnp.where(model.servo_span[:, 0] >= 0, face, model.servo_area)
-
-
-def wall_stress(model: Model, state: State) -> Array:
-    """(W,) compressive stress on each wall from the last evaluation's reaction (Pa)."""
-    return -jnp.sum(state.wall_force * model.wall_normal, -1) / servo_area(model, state)
-
-
-def servo(model: Model, state: State) -> Array:
-    """Wall velocities: servo walls move along their normal at gain x (target - measured)
-    compressive stress (measured from the last step's reaction); the others keep theirs."""
-    on = jnp.isfinite(model.servo_stress)
-    speed = model.servo_gain * (jnp.where(on, model.servo_stress, 0.0) - wall_stress(model, state))
-    return jnp.where(on[:, None], speed[:, None] * model.wall_normal, state.wall_v)
 
 
 def step(model: Model, state: State, nbrs, caps: tuple = (), fixed: bool = False):
@@ -260,16 +236,17 @@ def step(model: Model, state: State, nbrs, caps: tuple = (), fixed: bool = False
     rows of the step's evaluation (`fixed`: the pairs as given, no update; the caller
     guarantees the skin covers the motion)."""
     h = model.dt
-    if model.n_walls:
-        state = state.replace(wall_v=servo(model, state))
+    if model.n_walls:  # each wall's controller sets its velocity
+        state = state.replace(walls=replace(state.walls, v=walls.velocities(model.walls, state.walls, state.t)))
     m = model.mass[:, None]
     v = state.v + 0.5 * h * state.force / m
     pi = state.pi + 0.5 * h * to_body(state.q, state.torque)
     x = state.x + h * v
     q, pi = free_rotation(state.q, pi, model.inertia, h)
-    state = state.replace(x=x, q=q, v=v, pi=pi, wall_x=state.wall_x + h * state.wall_v)
+    state = state.replace(x=x, q=q, v=v, pi=pi,
+                          walls=replace(state.walls, x=state.walls.x + h * state.walls.v))
     if model.table.pair and not fixed:
-        nbrs = nbrs.update(x - model.domain_lo)
+        nbrs = nbrs.update(x)
     state, rows = evaluate(model, state, nbrs, caps)
     v = state.v + 0.5 * h * state.force / m
     pi = state.pi + 0.5 * h * to_body(state.q, state.torque)

@@ -19,7 +19,7 @@ def drop(backend: str, out: str | Path, n: int = 4, steps: int = 20_000, dt: flo
          d_eq: float = 0.01, seed: int = 0, chunk: int = 2000) -> dict:
     """Drop n sand grains (paper parameters, d_eq 1 cm) from rest on a plane; write
     out/metrics.json (atomically) and return it."""
-    from ..engine.scene import Scene, Simulation
+    from ..engine import Scene, Simulation
 
     rng = np.random.default_rng(seed)
     side = int(np.ceil(np.sqrt(n)))
@@ -44,7 +44,7 @@ def drop(backend: str, out: str | Path, n: int = 4, steps: int = 20_000, dt: flo
             "final_kinetic_energy": float(series["kinetic"][-1]),
             "max_speed": float(series["max_speed"][-1]),
             "contacts_pb": int(series["contacts_pb"][-1]), "contacts_pp": int(series["contacts_pp"][-1]),
-            "wall_force_over_weight": -float(s.wall_force[0, 2]) / weight,
+            "wall_force_over_weight": -float(s.walls.force[0, 2]) / weight,
             "z": np.asarray(s.x[:, 2]).tolist(),
         }
     out = Path(out)

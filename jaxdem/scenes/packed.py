@@ -29,7 +29,7 @@ def cache_dir() -> Path:
 
 
 def _box_scene(side: float, height: float, damping: float = 0.7):
-    from ..engine.scene import Scene
+    from ..engine import Scene
 
     sc = Scene(gravity=(0.0, 0.0, -9.81), damping=damping)
     sc.add_box((0.0, 0.0, 0.0), (side, side, height))
@@ -38,7 +38,7 @@ def _box_scene(side: float, height: float, damping: float = 0.7):
 
 def _rain_spheres(n: int, d: float, side: float, rng: np.random.Generator, log) -> np.ndarray:
     """Centres of n spheres of diameter d settled in a side x side box (sphere backend)."""
-    from ..engine.scene import Simulation
+    from ..engine import Simulation
 
     per = int(side / (1.05 * d))
     k = np.arange(n)
@@ -58,7 +58,7 @@ def _rain_spheres(n: int, d: float, side: float, rng: np.random.Generator, log) 
 def _settle_grains(x: np.ndarray, q: np.ndarray, d_eq: float, side: float, log) -> tuple:
     """Grains at x, q (the spheres' centres: touching spheres make overlapping grains, within
     the nets' range) relaxed and settled under gravity with the shipped neural nets."""
-    from ..engine.scene import Simulation
+    from ..engine import Simulation
 
     sc = _box_scene(side, 10 * side)
     sc.add_particles(sand(400), d_eq, x, q)

@@ -1,20 +1,20 @@
-"""The extension points through the public API: a geometry kernel and a contact-law part
-registered by a user, the contact rows a step returns, the compile cache's key, and a rollout
-that blows up."""
+"""The extension points through the public API: a geometry kernel, a contact-law part and a
+wall controller registered by a user; the contact rows a step returns, the compile cache's key,
+and a rollout that blows up."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from jaxdem.contact import sphere as sphere_geometry
 from jaxdem.contact.kernels import KERNELS, PairBatch, kernel
 from jaxdem.contact.rows import geometry
-from jaxdem.engine import law
-from jaxdem.engine.scene import Scene, Simulation, SimulationError
+from jaxdem.engine import Scene, Simulation, SimulationError, law, walls
 from jaxdem.shapes import sphere
 
 D = 0.01
@@ -27,7 +27,6 @@ class ToySpheres:
 
     buffers: tuple[str, ...] = ()
     differentiable: bool = True
-    host: bool = False
     label: str = ""
 
     @classmethod
@@ -163,3 +162,31 @@ def test_a_rollout_that_blows_up_raises_without_growing_the_domain():
         with pytest.raises(SimulationError, match="speed above 100.0 m/s after a rollout of 2000 steps"):
             sim.rollout(2000, log=lambda *_: None)
         assert np.array_equal(sim.domain[1] - sim.domain[0], before)
+
+
+@walls.controller("oscillate")
+def _oscillate(w: walls.Walls, ws: walls.WallState, t) -> jax.Array:
+    """A wall controller registered by a user: v = A cos(omega t) along the normal."""
+    return (w.params[:, 0] * jnp.cos(w.params[:, 1] * t))[:, None] * w.normal
+
+
+def test_a_registered_wall_controller_moves_its_wall():
+    """A floor driven by the toy controller follows x = A / omega sin(omega t) (to the step's
+    first-order error), while a prescribed wall beside it stays put; an unknown controller is
+    refused by name."""
+    amp, omega, dt = 0.01, 2 * np.pi * 50, 1e-5
+    sc = Scene(gravity=(0, 0, 0))
+    sc.add_spheres(D, [[0, 0, 0.1]])
+    sc.add_wall((0, 0, 0), (0, 0, 1), controller="oscillate", params=(amp, omega))
+    sc.add_wall((0, 0, 0.5), (0, 0, -1))
+    with jax.enable_x64(True):
+        sim = Simulation(sc, dt=dt)
+        sim.run(500, chunk=500, log=lambda *_: None)  # a quarter period
+    x = np.asarray(sim.state.walls.x)
+    assert x[0, 2] == pytest.approx(amp / omega, abs=amp * dt)
+    assert x[1].tolist() == [0.0, 0.0, 0.5]
+    bad = Scene()
+    bad.add_spheres(D, [[0, 0, 0.1]])
+    bad.add_wall((0, 0, 0), (0, 0, 1), controller="wobble")
+    with pytest.raises(ValueError, match="unknown wall controller.*wobble.*oscillate"):
+        Simulation(bad, dt=dt)
