@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench nets paper clean
+.PHONY: demo test test-fast bench nets paper clean
 
 # The long-running test modules run in a second process: one pytest process that compiles
 # hundreds of XLA programs over 25 minutes once died in XLA's CPU compiler (segfault, 2026-12-14).
@@ -28,6 +28,10 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest -q --durations=15 tests $(foreach f,$(HEAVY),--ignore=$(f))
 	$(PY) -m pytest -q --durations=10 $(HEAVY)
+
+# The inner loop: every test but those marked slow, under 5 minutes on 2 cores; CI runs `make test`.
+test-fast: $(STAMP)
+	$(PY) -m pytest -q --durations=15 -m "not slow" tests
 
 bench: $(STAMP)
 	$(PY) benchmarks/geometry.py --out docs/BENCHMARKS.md

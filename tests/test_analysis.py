@@ -96,6 +96,7 @@ def test_repose_angle_of_a_synthetic_slope():
     assert fit["angle_deg"] == pytest.approx(30.0, abs=1.0)
 
 
+@pytest.mark.slow
 def test_a_packing_in_a_box_that_is_not_square_is_measured_over_side_by_width(tmp_path):
     """The assembly's porosity box is side (x) by width (y): its solid fraction times that box
     is the grains' volume below the surface, counted in a box unbounded in y (side x side, the

@@ -82,6 +82,7 @@ def _run(out, samples, shard, workers=1):
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
 
 
+@pytest.mark.slow
 def test_killed_run_resumes_to_the_uninterrupted_result(tmp_path):
     ref, cut = tmp_path / "ref", tmp_path / "cut"
     samples, shard = 6000, 250

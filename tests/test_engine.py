@@ -133,6 +133,7 @@ def test_critical_step_is_set_by_the_largest_grains():
     assert estimate(0.01, 0.02) == pytest.approx(large, rel=1e-12)
 
 
+@pytest.mark.slow
 def test_neighbour_overflow_is_reallocated_and_rerun():
     """Spheres falling into a heap gain neighbours: the list overflows, is reallocated and the
     chunk rerun; the result equals a run that never overflowed."""
@@ -162,6 +163,7 @@ def x64():
         yield
 
 
+@pytest.mark.slow
 def test_restart_equals_the_uninterrupted_run(tmp_path):
     def build():
         sc = Scene(damping=0.2)
@@ -183,6 +185,7 @@ def test_restart_equals_the_uninterrupted_run(tmp_path):
     assert np.abs(np.asarray(full.state.hist_w)).max() > 0  # friction history went through too
 
 
+# 14-30 s to settle: every test on it is marked slow, so `make test-fast` never builds it
 @pytest.fixture(scope="module")
 def settled_grain():
     """A sand grain (shipped neural nets) settled on a plane under gravity, with damping."""
@@ -196,12 +199,14 @@ def settled_grain():
         return sim
 
 
+@pytest.mark.slow
 def test_neural_grain_resting_on_a_plane_carries_its_weight(settled_grain):
     s, m = settled_grain.state, float(settled_grain.model.mass[0])
     assert np.linalg.norm(np.asarray(s.v[0])) < 1e-4
     np.testing.assert_allclose(-float(s.wall_force[0, 2]), m * 9.81, rtol=1e-2)  # kn V A = m g
 
 
+@pytest.mark.slow
 def test_grain_on_a_gentle_incline_holds(settled_grain):
     """At 5 deg the settled grain neither slides (mu = 0.3: friction angle 16.7 deg) nor rolls
     over (its weight's line stays inside the contact). A stiff kt (1e9 N/m^3) keeps the stick
@@ -218,6 +223,7 @@ def test_grain_on_a_gentle_incline_holds(settled_grain):
     assert abs(float(sim.state.x[0, 0] - settled_grain.state.x[0, 0])) < 1e-2 * D
 
 
+@pytest.mark.slow
 def test_friction_can_be_set_per_wall(settled_grain):
     """wall_mu given per wall acts on that wall: on the 5 deg incline the grain slides on a
     frictionless floor (x = g sin 5 deg t^2 / 2 = 0.43 d_eq in 0.1 s) and holds on a frictional
@@ -242,6 +248,7 @@ def test_friction_can_be_set_per_wall(settled_grain):
         Simulation(sc, dt=1e-5)
 
 
+@pytest.mark.slow
 def test_neural_and_exact_agree_on_a_two_grain_collision():
     """Two sand grains, frictionless and undamped: both backends conserve momentum to
     round-off; exact conserves energy to 1e-4, neural within 2 %; the rebounds agree."""
@@ -264,6 +271,7 @@ def test_neural_and_exact_agree_on_a_two_grain_collision():
     assert np.linalg.norm(b) == pytest.approx(np.linalg.norm(a), rel=0.1)
 
 
+@pytest.mark.slow
 def test_step_vmaps_over_a_batch_of_scenes():
     """One compiled step over a batch of states (same model): equals stepping each alone."""
     from jaxdem.engine.step import step
@@ -291,6 +299,7 @@ def test_step_vmaps_over_a_batch_of_scenes():
     assert float(states.x[2, 0, 0]) > float(states.x[0, 0, 0])  # the scenes differ
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("backend,steps", [("neural", 12_000), ("exact", 12_000)])
 def test_cli_drop_writes_metrics(backend, steps, tmp_path):
     """`jaxdem run drop`: two grains fall 3-8 mm onto the plane and land (0.12 s)."""
@@ -306,6 +315,7 @@ def test_cli_drop_writes_metrics(backend, steps, tmp_path):
     assert 0.35 * D < min(m["z"]) and max(m["z"]) < 0.7 * D  # on the plane, not through it
 
 
+@pytest.mark.slow
 def test_contacts_beyond_the_nets_training_range_are_counted_and_given_exact_geometry():
     """A soft, fast collision drives the grains' inner spheres into each other. Every such
     evaluation is counted and reported; the exact fallback resolves them (energy kept and the
@@ -358,6 +368,7 @@ def test_servo_wall_holds_its_target_stress_and_a_removed_wall_lets_go():
     assert out["contacts_pb"][-1] == 0 and float(sim.state.v[0, 0]) > 0.3  # falling freely
 
 
+@pytest.mark.slow
 def test_mixed_sizes_and_shapes_exact_backend():
     """A small sand grain hits a large bolt (two species, one pair kind a < b): the exact
     backend resolves it once per pair, equal and opposite, and conserves energy undamped."""
@@ -399,6 +410,7 @@ def test_neural_backend_names_a_missing_pair_kind():
         Simulation(sc, dt=1e-5)
 
 
+@pytest.mark.slow
 def test_triaxial_stress_path_isotropic_then_constant_axial_velocity():
     """A servo box of 64 spheres: isotropic 100 kPa on every face (the fixed floor carries it by
     equilibrium), then the top wall moves down at constant speed while the lateral servos keep
@@ -422,6 +434,7 @@ def test_triaxial_stress_path_isotropic_then_constant_axial_velocity():
     assert float(sim.state.wall_v[5, 2]) == -0.02 and float(sim.state.wall_v[1, 0]) != 0
 
 
+@pytest.mark.slow
 def test_cli_bench_cundall_prints_json_and_caches_the_packing(tmp_path, monkeypatch, capsys):
     """`jaxdem bench cundall`: the packed state is made once (cached), the timed steps exclude
     compilation, and the figures are consistent: cundall = steps x n / seconds."""
@@ -441,6 +454,7 @@ def test_cli_bench_cundall_prints_json_and_caches_the_packing(tmp_path, monkeypa
     assert len(list(tmp_path.glob("packed_*.npz"))) == 1  # made once, shared by both backends
 
 
+@pytest.mark.slow
 def test_packed_large_grains_are_the_reference_packing_scaled(tmp_path, monkeypatch):
     """Grains of d_eq 0.1 m (the vertex sweep's) get the 1 cm packing of a box scaled alike,
     scaled by 10: settled on the floor of their box, not launched (a 10 cm settling from
@@ -465,6 +479,7 @@ def test_packed_large_grains_are_the_reference_packing_scaled(tmp_path, monkeypa
     assert out["max_speed"].max() < 0.2 and out["contacts_pp"][-1] > 13
 
 
+@pytest.mark.slow
 def test_tangential_springs_follow_their_pairs_across_neighbour_rebuilds():
     """Springs are stored per neighbour slot and carried by pair: a frictional cloud gives the
     same trajectory with a small skin (frequent rebuilds, slots reshuffled) as with a large one."""

@@ -9,6 +9,8 @@ import pytest
 from jaxdem.diff import gradient_scene
 from jaxdem.ensemble import ensemble
 
+pytestmark = pytest.mark.slow
+
 
 def test_a_vmapped_friction_ensemble_equals_its_members_run_one_by_one():
     from dataclasses import replace

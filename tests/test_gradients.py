@@ -9,6 +9,8 @@ import pytest
 
 from jaxdem.diff import check_gradients, gradient_scene, memory_per_step
 
+pytestmark = pytest.mark.slow
+
 
 @pytest.mark.parametrize("backend", ["sphere", "neural"])
 def test_reverse_mode_matches_finite_differences_over_1000_steps(backend):

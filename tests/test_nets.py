@@ -18,6 +18,7 @@ from jaxdem.shapes import sand, sphere
 FAST = dict(batch_size=64, cls=NetConfig(32, 3), reg=NetConfig(64, 3), patience=50)
 
 
+# 18 s to make: every test on it is marked slow, so `make test-fast` never builds it
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
     root = tmp_path_factory.mktemp("nets")
@@ -35,6 +36,7 @@ def test_rotation_features_have_no_quaternion_seam():
     np.testing.assert_allclose(pair_features(p, q, g), pair_features(p, -q, g), atol=1e-6)
 
 
+@pytest.mark.slow
 def test_gap_features_bracket_the_contact_flag(data):
     """Radial gap > 0 implies contact and support gap < 0 implies none (pp and pb), up to the
     direction table's interpolation error."""
@@ -70,6 +72,7 @@ def test_direction_table_interpolates_the_exact_ray_casts():
     assert len(np.unique(np.round(nodes, 9), axis=0)) == 6 * 4 ** 2 + 2  # faces share edge nodes
 
 
+@pytest.mark.slow
 def test_train_evaluate_save_load(data, tmp_path):
     root, s = data
     ds, test = load_dataset(root / "pp"), load_dataset(root / "pp_test")
@@ -99,6 +102,7 @@ def test_train_evaluate_save_load(data, tmp_path):
         back.predict_plane(jnp.array([0.0, 0.0, 1.0]), jnp.array(0.4))
 
 
+@pytest.mark.slow
 def test_resumed_training_equals_uninterrupted(data, tmp_path):
     root, _ = data
     ds = load_dataset(root / "pb")
@@ -115,6 +119,7 @@ def test_resumed_training_equals_uninterrupted(data, tmp_path):
         np.testing.assert_allclose(np.asarray(a[k]), np.asarray(b[k]), rtol=1e-6, atol=1e-7)
 
 
+@pytest.mark.slow
 def test_cli_train_and_evaluate(data, tmp_path, capsys):
     root, _ = data
     out = tmp_path / "nets"
@@ -137,6 +142,7 @@ def test_cli_train_and_evaluate(data, tmp_path, capsys):
     assert "neither a nets directory nor shipped nets" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_boundary_guided_dataset(data, tmp_path):
     """Guided samples are the poses the guide is unsure about, and their data trains with the rest."""
     root, s = data
@@ -162,6 +168,7 @@ def test_boundary_guided_dataset(data, tmp_path):
                          progress=False, guide=ContactNets(s, {"pp": other}), band=0.1)
 
 
+@pytest.mark.slow
 def test_cli_trains_evaluates_and_resumes_a_potential_net(data, tmp_path, capsys):
     """`jaxdem train --net potential`: the Sobolev loss falls, a second call with more epochs
     resumes the first, the bundle reloads with the same predictions, and `evaluate` reports the

@@ -30,6 +30,7 @@ def _pair(r, **kw):
     return Simulation(sc, dt=1e-5, backend="neural", **kw)
 
 
+@pytest.mark.slow
 def test_unsure_verdicts_get_exact_geometry_and_are_counted():
     nets = pretrained("sand-fast")
     r, p = _unsure_pose(nets)
@@ -54,6 +55,7 @@ def test_confidence_needs_the_exact_fallback():
         _pair(1.0, fallback=None, confidence=0.9)
 
 
+@pytest.mark.slow
 def test_the_audit_finds_the_errors_among_the_unsure():
     from jaxdem.nets.audit import audit_pairs
     from jaxdem.rotations import random_quaternions

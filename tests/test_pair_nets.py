@@ -16,6 +16,7 @@ SCALE = 0.6
 D = 0.01
 
 
+# 85 s to make: every test on it is marked slow, so `make test-fast` never builds it
 @pytest.fixture(scope="module")
 def pair(tmp_path_factory):
     root = tmp_path_factory.mktemp("pair")
@@ -29,6 +30,7 @@ def pair(tmp_path_factory):
     return grain, ds, load_dataset(root / "test"), net, ContactNets.load(root / "nets")
 
 
+@pytest.mark.slow
 def test_pair_data_samples_the_pairs_bounds_and_matches_exact_geometry(pair):
     grain, ds, _, _, _ = pair
     assert ds.pair_key() == (grain.hash, grain.hash, SCALE) and ds.shape_b is None
@@ -41,6 +43,7 @@ def test_pair_data_samples_the_pairs_bounds_and_matches_exact_geometry(pair):
     np.testing.assert_allclose(g.volume, ds.outputs["volume"][:50], rtol=1e-12, atol=1e-15)
 
 
+@pytest.mark.slow
 def test_scaled_table_gap_features_bracket_the_contact_flag(pair):
     """B's table scaled by d_B/d_A: a positive radial gap means a contact, a negative support gap
     none (up to the table's interpolation), as for one size."""
@@ -53,6 +56,7 @@ def test_scaled_table_gap_features_bracket_the_contact_flag(pair):
     np.testing.assert_allclose(net.table_b[...][..., :2], SCALE * net.table_a[...][..., :2])
 
 
+@pytest.mark.slow
 def test_pair_nets_are_accurate_and_survive_a_round_trip(pair):
     _, _, test, net, loaded = pair
     r = evaluate(loaded.nets["pp"], test)
@@ -84,6 +88,7 @@ def _collision(big_first: bool, backend: str, nets):
     return (v if big_first else v[::-1]), out
 
 
+@pytest.mark.slow
 def test_engine_uses_pair_nets_in_both_orientations_and_agrees_with_exact(pair):
     nets = pair[4]
     v_ab, out = _collision(True, "neural", [nets])
@@ -97,6 +102,7 @@ def test_engine_uses_pair_nets_in_both_orientations_and_agrees_with_exact(pair):
     assert np.linalg.norm(b) == pytest.approx(np.linalg.norm(a), rel=0.15)
 
 
+@pytest.mark.slow
 def test_cli_makes_and_trains_pair_data_between_two_shapes(tmp_path, capsys):
     from jaxdem.cli import main
     from jaxdem.shapes import make_shape

@@ -17,6 +17,8 @@ from jaxdem.quaternions import quat_mul
 from jaxdem.rotations import random_quaternions
 from jaxdem.shapes import sand, sphere
 
+pytestmark = pytest.mark.slow
+
 
 def _f64(net):
     from flax import nnx

@@ -46,6 +46,7 @@ def test_shipped_nets_match_the_library_shape(name):
     assert meta["training"]["pb"]["data"]["samples"] >= 500_000
 
 
+# 30 s to make: every test on it is marked slow, so `make test-fast` never builds it
 @pytest.fixture(scope="module")
 def fresh(tmp_path_factory):
     """Small exact test sets with a seed no shipped net was trained or tested on."""
@@ -63,6 +64,7 @@ def fresh(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(SHAPES))
 def test_shipped_nets_accuracy_on_fresh_data(name, fresh):
     from jaxdem.nets.potential import PotentialNet, evaluate_potential
@@ -77,6 +79,7 @@ def test_shipped_nets_accuracy_on_fresh_data(name, fresh):
         assert m["mae_mean"] <= mae, (name, ds.kind, m["mae_mean"])
 
 
+@pytest.mark.slow
 def test_sand_nets_respect_particle_swap(fresh):
     """Identical grains: B seen from A and A seen from B overlap by the same volume, with the
     normal reversed (rotated into the other frame). The nets learned both views separately."""

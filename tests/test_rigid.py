@@ -53,6 +53,7 @@ def test_extreme_axes_are_stable(axis):
     assert np.all(pi[:, axis] > 1.9)
 
 
+@pytest.mark.slow
 def test_time_reversible_and_second_order():
     inertia = jnp.asarray(INERTIA)
     q0, pi0 = jnp.array([0.9, 0.1, -0.3, 0.2]), jnp.array([0.3, 1.5, -0.7])

@@ -11,7 +11,7 @@ from jaxdem.cli import main
 
 # the module fixture runs the five quick scenarios: 535 s alone on 2 cores (2026-12-15), near
 # the suite-wide 600 s
-pytestmark = pytest.mark.timeout(1200)
+pytestmark = [pytest.mark.timeout(1200), pytest.mark.slow]
 
 
 @pytest.fixture(scope="module")

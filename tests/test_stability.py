@@ -11,17 +11,20 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 from stability import collide  # noqa: E402
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kn", [1e13, 1e16])
 def test_a_tenth_of_the_critical_step_is_safe_across_stiffnesses(kn):
     r = collide("sphere", 1.0, kn=kn, dt_factor=0.1)
     assert r["bounded"] and r["energy_drift"] < 1e-2 and r["separated"]
 
 
+@pytest.mark.slow
 def test_sand_grains_at_a_tenth_of_the_critical_step():
     r = collide("grain", 1.0, dt_factor=0.1)
     assert r["bounded"] and r["separated"]  # the nets are not conservative: drift ~3 %
 
 
+@pytest.mark.slow
 def test_deep_grain_impact_keeps_its_energy_with_the_exact_fallback():
     """A soft 3 m/s impact drives the inner spheres together (beyond the nets' range): with the
     exact fallback the energy is kept; the nets alone lose it."""
@@ -31,11 +34,13 @@ def test_deep_grain_impact_keeps_its_energy_with_the_exact_fallback():
     assert bare.get("energy_drift", 1.0) > 2 * r["energy_drift"]
 
 
+@pytest.mark.slow
 def test_float32_state_is_bounded_in_a_collision():
     r = collide("sphere", 1.0, dt=1e-6, dtype=jax.numpy.float32)
     assert r["bounded"] and r["energy_drift"] < 1e-2
 
 
+@pytest.mark.slow
 def test_grazing_grains_stay_bounded():
     r = collide("grain", 0.3, dt=2e-6, offset=0.6)
     assert r["depth_over_d"] > 0.01 and r["bounded"]  # they touched, and the energy held to 5 %
