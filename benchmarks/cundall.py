@@ -57,7 +57,7 @@ def profile(nets: str | None) -> dict:
     import jax.numpy as jnp
     from flax import nnx
 
-    from jaxdem.bench import packed_simulation
+    from jaxdem.scenes.packed import packed_simulation
     from jaxdem.contact.buffer import compact
     from jaxdem.contact.neural import relative_pose
     from jaxdem.engine.rigid import angular_velocity

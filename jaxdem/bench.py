@@ -1,7 +1,8 @@
 """`jaxdem bench cundall`: the Cundall number (steps x particles / wall second) of one backend
 on a dense packed state of sand grains in a box (paper parameters: d_eq 0.01 m, kn 1e14,
 kt 1e5, mu 0.3, c 0.7, dt 1e-5 s). The state is made once and cached (`scenes/packed.py`).
-`seconds` counts the timed steps only; compilation is reported separately."""
+`seconds` counts the timed steps only; compilation is reported separately. The scenes come from
+`jaxdem.scenes`: "packed" (cundall, ensemble) and "collision" (energy)."""
 
 from __future__ import annotations
 
@@ -23,56 +24,6 @@ def limit_threads(threads: int | None) -> None:
                                    " --xla_cpu_multi_thread_eigen=false").strip()
 
 
-def similar_kn(d_eq: float, kn: float = 1e14) -> float:
-    """kn for grains of d_eq under which the packing of REFERENCE_D grains at `kn`, scaled up to
-    d_eq, is still at rest: F = kn V A grows as kn d^5 and the weight as d^3, so kn ~ d^-2. (At
-    the paper's 1e14, 10 cm grains at a scaled packing's overlaps fly apart; the paper does not
-    give Sec. 5.2's kn, and the step's cost does not depend on it.)"""
-    from .scenes.packed import REFERENCE_D
-
-    return kn * (REFERENCE_D / d_eq) ** 2
-
-
-def packed_simulation(backend: str, n: int, vertices: int, threads: int, dt: float = 1e-5,
-                      nets: str | None = None, d_eq: float = 0.01, side: float = 0.1,
-                      fallback: str | None = "exact"):
-    """A Simulation of the cached packed state of n `vertices`-vertex sand grains of d_eq in a
-    box of `side`; `nets`: a nets directory or shipped name (default: the shipped sand nets)."""
-    import jax
-
-    from .engine.scene import Scene, Simulation
-    from .nets import load_nets
-    from .scenes.packed import packed_grains
-    from .shapes import sand
-
-    packed = packed_grains(n=n, d_eq=d_eq, side=side)
-    side = packed["side"]
-    shape = sand(vertices)
-    with jax.enable_x64(True):
-        sc = Scene(gravity=(0.0, 0.0, -9.81), kn=similar_kn(d_eq))
-        sc.add_box((0.0, 0.0, 0.0), (side, side, 10 * side))
-        sc.add_particles(shape, d_eq, packed["x"], packed["q"])
-        bundle = None
-        if backend == "neural":
-            bundle = load_nets(nets or "sand")
-            if vertices != 400:
-                bundle = retabled(bundle, shape)
-        return Simulation(sc, dt=dt, backend=backend, nets=bundle, workers=threads,
-                          fallback=fallback)
-
-
-def retabled(nets, shape):
-    """The shipped sand nets with their direction tables rebuilt from `shape` (the same grain at
-    another mesh resolution): a timing stand-in, since the nets' cost does not depend on the mesh."""
-    from .nets.bundle import ContactNets
-    from .nets.features import direction_table
-
-    table = direction_table(shape.vertices, shape.faces)
-    for net in nets.nets.values():
-        net.table_a.value = table
-    return ContactNets(shape, nets.nets, dict(nets.meta, retabled_for=shape.hash))
-
-
 def cundall(backend: str, n: int = 2400, vertices: int = 400, steps: int = 100,
             threads: int | None = None, nets: str | None = None, d_eq: float = 0.01,
             side: float = 0.1, dt: float = 1e-5, repeats: int = 1) -> dict:
@@ -81,9 +32,12 @@ def cundall(backend: str, n: int = 2400, vertices: int = 400, steps: int = 100,
     import jax
     import numpy as np
 
+    from .scenes import scene
+
     t0 = time.perf_counter()
-    sim = packed_simulation(backend, n, vertices, threads or len(os.sched_getaffinity(0)), dt=dt,
-                            nets=nets, d_eq=d_eq, side=side)
+    sim = scene("packed", backend=backend, n=n, vertices=vertices,
+                threads=threads or len(os.sched_getaffinity(0)), dt=dt, nets=nets, d_eq=d_eq,
+                side=side)
     build = time.perf_counter() - t0
     compile_s = sim.compile(steps)
     times = []
@@ -116,10 +70,12 @@ def ensemble(members: int = 16, n: int = 60, steps: int = 200, nets: str | None 
 
     from .ensemble import ensemble as run_ensemble
     from .ensemble import ensemble_speedup
+    from .scenes import scene
 
     threads = threads or len(os.sched_getaffinity(0))
     with jax.enable_x64(True):
-        sim = packed_simulation("neural", n, 400, threads, nets=nets, side=side, fallback=None)
+        sim = scene("packed", backend="neural", n=n, vertices=400, threads=threads, nets=nets,
+                    side=side, fallback=None)
         run = sim.rollout(steps, remat=False, fixed=fixed, log=lambda *_: None)
         mus = jnp.linspace(0.1, 0.6, members)
         m = ensemble_speedup(run, sim.model, sim.state, repeats=repeats, mu=mus, wall_mu=mus)
@@ -131,47 +87,19 @@ def ensemble(members: int = 16, n: int = 60, steps: int = 200, nets: str | None 
             "grain_steps_per_second_sequential": members * n * steps / m["sequential_seconds"]}
 
 
-def collision_scene(contact: str, side: int = 3, speed: float = 0.2, seed: int = 0,
-                    nets: str | None = None, d_eq: float = 0.01, dt: float = 1e-5):
-    """An undamped, frictionless, weightless cluster of side^3 sand grains on a lattice of
-    spacing 1.5 d_eq (apart), randomly oriented, thrown at its centre at `speed` (plus 25 % random): the
-    grains collide many times, in pairs and several at once, and fly apart. contact: 'regressor'
-    (default nets sand-fast) or 'potential' (sand-potential)."""
-    import jax
-    import numpy as np
-
-    from .engine.scene import Scene, Simulation
-    from .nets import load_nets
-    from .rotations import random_quaternions
-    from .shapes import sand
-
-    if contact not in ("regressor", "potential"):
-        raise ValueError(f"contact must be 'regressor' or 'potential', got {contact!r}")
-    bundle = load_nets(nets or ("sand-potential" if contact == "potential" else "sand-fast"))
-    if bundle.contact != contact:
-        raise ValueError(f"nets {nets} hold a {bundle.contact} pp model, not a {contact}")
-    rng = np.random.default_rng(seed)
-    g = (np.arange(side) - 0.5 * (side - 1)) * 1.5 * d_eq
-    x = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
-    r = np.linalg.norm(x, axis=1, keepdims=True)
-    v = -speed * x / np.where(r > 0, r, 1.0) + 0.25 * speed * rng.standard_normal(x.shape)
-    q = np.asarray(random_quaternions(rng, len(x)))
-    with jax.enable_x64(True):
-        sc = Scene(gravity=(0.0, 0.0, 0.0), damping=0.0, mu=0.0, kt=0.0)
-        sc.add_particles(sand(400), d_eq, x, q, velocities=v)
-        return Simulation(sc, dt=dt, backend="neural", nets=bundle, fallback=None)
-
-
 def energy(contact: str, side: int = 3, steps: int = 6000, speed: float = 0.2, seed: int = 0,
            nets: str | None = None, dt: float = 1e-5) -> dict:
     """`jaxdem bench energy`: total energy (kinetic + the volume law's elastic 1/2 k_n V^2) of
-    `collision_scene` over `steps`; energy_drift = |E_end - E_0| / E_0 (the grains apart again at
+    the "collision" scene (`jaxdem.scenes.collision`) over `steps`; energy_drift = |E_end - E_0| / E_0 (the grains apart again at
     the end), max_deviation the largest |E - E_0| / E_0 on the way, and the speed."""
     import jax
     import numpy as np
 
+    from .scenes import scene
+
     with jax.enable_x64(True):
-        sim = collision_scene(contact, side, speed, seed, nets, dt=dt)
+        sim = scene("collision", contact=contact, side=side, speed=speed, seed=seed, nets=nets,
+                    dt=dt)
         sim.compile(1000)
         t0 = time.perf_counter()
         out = sim.run(steps, chunk=1000, log=lambda *_: None)

@@ -1,11 +1,8 @@
-"""Gradients through whole runs, checked: a small scene with every kind of contact, its
-derivatives by reverse mode against central finite differences, and the memory reverse mode
-needs per step (with and without `jax.checkpoint` on the step).
+"""Gradients through whole runs, checked: a small scene with every kind of contact (the
+"gradient" scene, `jaxdem.scenes.gradient`), its derivatives by reverse mode against central
+finite differences, and the memory reverse mode needs per step (with and without
+`jax.checkpoint` on the step).
 
-The scene (`gradient_scene`): one grain sliding on the floor at 0.2 m/s (friction decelerates
-it at mu g: the final x depends on mu), one grain dropped onto another that rests on the floor
-(pair and wall contacts whose duration depends on kn), undamped so that the outcome is smooth
-(local damping's sign(v) is a jump in the force whenever a velocity component changes sign).
 The outcome is the sum of the grains' final x and z; the derivatives are with respect to mu,
 kn (one friction coefficient for pairs and walls) and the initial velocities (one random direction), in float64 with float64 nets.
 """
@@ -19,44 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-D_EQ = 0.01
-KT = 3e9  # N/m^3, as the scenarios (scenarios/README.md): the paper's 1e5 never mobilises friction
-
-
-def _scene(backend: str, x, q, v, damping: float):
-    from .engine.scene import Scene
-    from .shapes import sand
-
-    sc = Scene(gravity=(0.0, 0.0, -9.81), damping=damping, mu=0.3, kt=KT)
-    sc.add_wall((0.0, 0.0, 0.0), (0.0, 0.0, 1.0))
-    if backend == "sphere":
-        sc.add_spheres(D_EQ, x, velocities=v)
-    else:
-        sc.add_particles(sand(400), D_EQ, x, q, velocities=v)
-    return sc
-
-
-def gradient_scene(backend: str = "sphere", nets=None):
-    """The Simulation of the derivative checks (float64; spheres or sand grains): grains A and
-    B first settled on the floor (damped), then, undamped, A sent sliding along x at 0.2 m/s
-    and C dropped at 0.3 m/s onto B from 0.2 mm above it."""
-    from .engine.scene import Simulation
-    from .quaternions import quat_to_matrix
-    from .shapes import sand
-
-    kw = {} if backend == "sphere" else {"backend": "neural", "nets": nets, "fallback": None}
-    verts = None if backend == "sphere" else np.asarray(sand(400).vertices) * D_EQ
-    low = 0.5 * D_EQ if verts is None else -float(verts[:, 2].min())
-    x = np.array([[0.0, 0.0, low], [0.05, 0.0, low]])
-    q = np.tile([1.0, 0.0, 0.0, 0.0], (2, 1))
-    rest = Simulation(_scene(backend, x, q, np.zeros((2, 3)), 0.7), dt=1e-5, **kw)
-    rest.run(3000, chunk=3000, log=lambda *_: None)
-    x, q = np.asarray(rest.state.x), np.asarray(rest.state.q)
-    top_b = x[1, 2] + (low if verts is None else float(np.max((verts @ quat_to_matrix(q[1]).T)[:, 2])))
-    c = np.array([x[1, 0] + 0.0005, x[1, 1] + 0.001, top_b + low + 2e-4])
-    v = np.array([[0.2, 0.0, 0.0], [0.0, 0.0, 0.0], [0.05, 0.0, -0.3]])
-    sc = _scene(backend, np.vstack([x, c]), np.vstack([q, [1.0, 0.0, 0.0, 0.0]]), v, 0.0)
-    return Simulation(sc, dt=1e-5, **kw)
+from .scenes import scene
 
 
 def outcome(state) -> jax.Array:
@@ -71,7 +31,7 @@ def check_gradients(backend: str = "sphere", steps: int = 1000, nets=None, seed:
     from .engine.rollout import cast_nets
 
     with jax.enable_x64(True):
-        sim = gradient_scene(backend, nets)
+        sim = scene("gradient", backend=backend, nets=nets)
         sim.model = cast_nets(sim.model, jnp.float64)
         run = sim.rollout(steps, log=log)
         model0, state0 = sim.model, sim.state
@@ -115,7 +75,7 @@ def memory_per_step(backend: str = "sphere", steps: tuple[int, int] = (200, 400)
 
     out = {}
     with jax.enable_x64(True):
-        sim = gradient_scene(backend, nets)
+        sim = scene("gradient", backend=backend, nets=nets)
         sim.rollout(max(steps), log=log)  # sizes the buffers for the longer run
         for remat in (True, False):
             temp = []
@@ -136,13 +96,13 @@ def calibrate_friction(target_mu: float = 0.45, start_mu: float = 0.2, backend: 
                        steps: int = 3000, iterations: int = 8, tol: float = 1e-4, nets=None,
                        log=print) -> dict:
     """Recover a friction coefficient from an outcome by gradient steps through the run: the
-    sliding distance of grain A in `gradient_scene` is simulated at `target_mu` (the
+    sliding distance of grain A in the "gradient" scene is simulated at `target_mu` (the
     "measurement"), then mu is fitted from `start_mu` by Gauss-Newton steps on the squared
     misfit, each from the residual and its derivative by reverse mode through all `steps` steps.
     Over 3000 steps (30 ms) a sphere stops sliding and rolls at 2 v0 / (7 mu g), so the
     distance is nonlinear in mu and the fit takes several steps."""
     with jax.enable_x64(True):
-        sim = gradient_scene(backend, nets)
+        sim = scene("gradient", backend=backend, nets=nets)
         run = sim.rollout(steps, log=log)
         model0, state0 = sim.model, sim.state
 

@@ -4,9 +4,9 @@ backends on one thread as the meshes get finer. Paper: 512 sand grains of d_eq 0
 layers, as the paper's 10 d wide box holds five). Each measurement is a `jaxdem bench cundall` process
 (so that the thread limit holds) on a packing made once and cached. The neural backend's cost
 does not depend on the mesh; its nets (trained at 400 vertices) get the finer mesh's direction
-table, a timing stand-in (`jaxdem.bench.retabled`). The paper times a packing as it settles; we
+table, a timing stand-in (`jaxdem.scenes.packed.retabled`). The paper times a packing as it settles; we
 time the settled packing. Its 10 cm packing is the 1 cm one scaled up, run at kn 1e12, under
-which it is at rest (`jaxdem.bench.similar_kn`): the paper does not give this test's kn, at 1e14
+which it is at rest (`jaxdem.scenes.packed.similar_kn`): the paper does not give this test's kn, at 1e14
 the scaled packing flies apart, and the step's cost does not depend on kn."""
 
 from __future__ import annotations

@@ -445,8 +445,7 @@ def test_packed_large_grains_are_the_reference_packing_scaled(tmp_path, monkeypa
     """Grains of d_eq 0.1 m (the vertex sweep's) get the 1 cm packing of a box scaled alike,
     scaled by 10: settled on the floor of their box, not launched (a 10 cm settling from
     overlapping starts once flew off at 20 m/s), and the one cache entry serves both sizes."""
-    from jaxdem.bench import packed_simulation, similar_kn
-    from jaxdem.scenes.packed import packed_grains
+    from jaxdem.scenes.packed import packed_grains, packed_simulation, similar_kn
 
     monkeypatch.setenv("JAXDEM_CACHE", str(tmp_path))
     small = packed_grains(n=27, d_eq=0.01, side=0.035, log=lambda *_: None)

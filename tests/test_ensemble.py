@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxdem.diff import gradient_scene
+from jaxdem.scenes.gradient import gradient_scene
 from jaxdem.ensemble import ensemble
 
 

@@ -7,7 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxdem.diff import check_gradients, gradient_scene, memory_per_step
+from jaxdem.diff import check_gradients, memory_per_step
+from jaxdem.scenes.gradient import gradient_scene
 
 
 @pytest.mark.parametrize("backend", ["sphere", "neural"])

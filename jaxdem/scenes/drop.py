@@ -8,17 +8,19 @@ import os
 import time
 from pathlib import Path
 
-import jax
 import numpy as np
 
 from ..rotations import random_quaternions
 from ..shapes import sand
+from .registry import register_scene
 
 
-def drop(backend: str, out: str | Path, n: int = 4, steps: int = 20_000, dt: float = 1e-5,
-         d_eq: float = 0.01, seed: int = 0, chunk: int = 2000) -> dict:
-    """Drop n sand grains (paper parameters, d_eq 1 cm) from rest on a plane; write
-    out/metrics.json (atomically) and return it."""
+def drop_scene(backend: str = "neural", n: int = 4, dt: float = 1e-5, d_eq: float = 0.01,
+               seed: int = 0):
+    """The Simulation (float64) of n randomly oriented sand grains of d_eq (paper parameters)
+    at rest on a grid of pitch 1.4 d_eq, their centres 0.8 to 1.3 d_eq above a plane."""
+    import jax
+
     from ..engine.scene import Scene, Simulation
 
     rng = np.random.default_rng(seed)
@@ -29,8 +31,21 @@ def drop(backend: str, out: str | Path, n: int = 4, steps: int = 20_000, dt: flo
         scene = Scene()
         scene.add_particles(sand(400), d_eq, x, random_quaternions(rng, n))
         scene.add_wall((0, 0, 0), (0, 0, 1))
+        return Simulation(scene, dt=dt, backend=backend)
+
+
+register_scene("drop", drop_scene)
+
+
+def drop(backend: str, out: str | Path, n: int = 4, steps: int = 20_000, dt: float = 1e-5,
+         d_eq: float = 0.01, seed: int = 0, chunk: int = 2000) -> dict:
+    """Drop n sand grains (`drop_scene`) from rest on a plane; write out/metrics.json
+    (atomically) and return it. build_seconds: making the scene and its Simulation."""
+    import jax
+
+    with jax.enable_x64(True):
         t0 = time.perf_counter()
-        sim = Simulation(scene, dt=dt, backend=backend)
+        sim = drop_scene(backend, n=n, dt=dt, d_eq=d_eq, seed=seed)
         build = time.perf_counter() - t0
         t0 = time.perf_counter()
         series = sim.run(steps, chunk=chunk)

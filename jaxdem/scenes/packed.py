@@ -1,6 +1,7 @@
-"""A dense packed state of sand grains in a box, made once and cached: the benchmark's scene.
+"""A dense packed state of sand grains in a box, made once and cached, and the benchmarks' scene
+of it (`packed_simulation`, registered as "packed").
 
-Made in two stages, both with this engine (at 1 cm; other sizes are scaled): spheres of d_eq rain into the box under gravity
+Made in two passes, both with this engine (at 1 cm; other sizes are scaled): spheres of d_eq rain into the box under gravity
 (analytic sphere backend, light damping, cheap), then sand grains with uniform random orientations replace them
 and settle under gravity with the shipped neural nets. Positions and quaternions are cached in
 an .npz keyed by every input (written atomically); the mesh resolution is not part of the key,
@@ -18,6 +19,7 @@ import numpy as np
 
 from ..rotations import random_quaternions
 from ..shapes import sand
+from .registry import register_scene
 
 VERSION = 2
 REFERENCE_D = 0.01  # m: the grain size packings are made at (the paper's)
@@ -78,7 +80,7 @@ def packed_grains(n: int = 2400, d_eq: float = 0.01, side: float = 0.1, seed: in
     another size get the packing of REFERENCE_D grains in a box scaled alike, scaled up: under
     F = kn V A at the paper's kn the overlaps of a settling start store an energy per mass that
     grows as d^3 (they launch 10 cm grains at 20 m/s, measured); the scaled packing keeps the
-    contacts a benchmark step evaluates and is at rest under `bench.similar_kn`."""
+    contacts a benchmark step evaluates and is at rest under `similar_kn`."""
     import jax
 
     if d_eq != REFERENCE_D:
@@ -100,3 +102,52 @@ def packed_grains(n: int = 2400, d_eq: float = 0.01, side: float = 0.1, seed: in
     np.savez(tmp, x=x, q=q, side=side, key=key)
     os.replace(tmp, path)
     return {"x": x, "q": q, "side": side, "path": str(path)}
+
+
+def similar_kn(d_eq: float, kn: float = 1e14) -> float:
+    """kn for grains of d_eq under which the packing of REFERENCE_D grains at `kn`, scaled up to
+    d_eq, is still at rest: F = kn V A grows as kn d^5 and the weight as d^3, so kn ~ d^-2. (At
+    the paper's 1e14, 10 cm grains at a scaled packing's overlaps fly apart; the paper does not
+    give Sec. 5.2's kn, and the step's cost does not depend on it.)"""
+    return kn * (REFERENCE_D / d_eq) ** 2
+
+
+def packed_simulation(backend: str, n: int, vertices: int, threads: int, dt: float = 1e-5,
+                      nets: str | None = None, d_eq: float = 0.01, side: float = 0.1,
+                      fallback: str | None = "exact"):
+    """A Simulation of the cached packed state of n `vertices`-vertex sand grains of d_eq in a
+    box of `side`; `nets`: a nets directory or shipped name (default: the shipped sand nets)."""
+    import jax
+
+    from ..engine.scene import Scene, Simulation
+    from ..nets import load_nets
+
+    packed = packed_grains(n=n, d_eq=d_eq, side=side)
+    side = packed["side"]
+    shape = sand(vertices)
+    with jax.enable_x64(True):
+        sc = Scene(gravity=(0.0, 0.0, -9.81), kn=similar_kn(d_eq))
+        sc.add_box((0.0, 0.0, 0.0), (side, side, 10 * side))
+        sc.add_particles(shape, d_eq, packed["x"], packed["q"])
+        bundle = None
+        if backend == "neural":
+            bundle = load_nets(nets or "sand")
+            if vertices != 400:
+                bundle = retabled(bundle, shape)
+        return Simulation(sc, dt=dt, backend=backend, nets=bundle, workers=threads,
+                          fallback=fallback)
+
+
+def retabled(nets, shape):
+    """The shipped sand nets with their direction tables rebuilt from `shape` (the same grain at
+    another mesh resolution): a timing stand-in, since the nets' cost does not depend on the mesh."""
+    from ..nets.bundle import ContactNets
+    from ..nets.features import direction_table
+
+    table = direction_table(shape.vertices, shape.faces)
+    for net in nets.nets.values():
+        net.table_a.value = table
+    return ContactNets(shape, nets.nets, dict(nets.meta, retabled_for=shape.hash))
+
+
+register_scene("packed", packed_simulation)
