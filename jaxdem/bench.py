@@ -12,7 +12,8 @@ import time
 
 def limit_threads(threads: int | None) -> None:
     """Pin this process (and the XLA threads it will start) to `threads` cores; call before
-    JAX is imported. One thread also turns off XLA's multi-threaded Eigen kernels."""
+    JAX's first computation, when XLA reads XLA_FLAGS and starts its threads (importing JAX
+    does neither). One thread also turns off XLA's multi-threaded Eigen kernels."""
     if not threads:
         return
     cores = sorted(os.sched_getaffinity(0))

@@ -113,22 +113,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--data", required=True, nargs="+", help="dataset directories (pp and/or pb)")
     e.add_argument("--plots", default=None, help="directory for predicted-vs-exact PNGs")
     e.add_argument("--json", action="store_true")
-    r = sub.add_parser("run", help="run a scene or one of the paper's experiments")
-    r.add_argument("scene", choices=["drop", "packing", "column_collapse", "triaxial", "vertex_sweep"],
-                   help="drop: a few sand grains on a plane; the others: scenarios/ (paper Sec. 4, 5.2)")
-    r.add_argument("--backend", choices=["neural", "exact", "both"], default="neural",
-                   help="both: vertex_sweep only (measures the two side by side)")
-    r.add_argument("--preset", choices=["quick", "paper"], default="quick",
-                   help="paper: the paper's sizes; quick: scaled down, minutes on 2 cores")
-    r.add_argument("--density", choices=["dense", "loose"], default="dense", help="triaxial")
-    r.add_argument("--nets", default=None, help="neural: a nets directory or shipped name")
-    r.add_argument("--out", required=True, help="output directory (resumed if it holds a run)")
-    r.add_argument("--n", type=_positive("--n"), default=None, help="number of grains")
-    r.add_argument("--steps", type=_positive("--steps"), default=20_000, help="drop")
-    r.add_argument("--dt", type=float, default=None)
-    r.add_argument("--seed", type=int, default=0)
-    r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a preset field, e.g. --set duration=0.3 --set side=0.03 (JSON values)")
+    _add_run_parser(sub)
     c = sub.add_parser("compare", help="side-by-side plots and a table of two runs' differences")
     c.add_argument("a", help="run directory (metrics.json, series.npz)")
     c.add_argument("b", help="run directory to compare with")
@@ -162,6 +147,42 @@ def build_parser() -> argparse.ArgumentParser:
                    help="ensemble: keep the initial neighbour pairs (checked: drift < skin / 2)")
     b.add_argument("--json", action="store_true")
     return parser
+
+
+def _add_run_parser(sub: "argparse._SubParsersAction") -> None:
+    """`jaxdem run NAME`: the names, presets and per-scenario options from the scenario
+    registry (`scenarios.registry`), so that a registered scenario is offered as it is."""
+    from scenarios import registry
+
+    known = [registry.get(name) for name in registry.names()]
+
+    def taking(option: str) -> str:
+        return ", ".join(sc.name for sc in known if option in sc.options) or "none"
+
+    presets = list(dict.fromkeys(p for sc in known for p in sc.presets))
+    both = ", ".join(sc.name for sc in known if "both" in sc.backends) or "none"
+    epilog = "scenarios (presets) and the metrics a run prints:\n" + "\n".join(
+        f"  {sc.name} ({', '.join(sc.presets)})"
+        + "".join(f"\n    {key}: {meaning}" for key, meaning in sc.metrics.items()) for sc in known)
+    r = sub.add_parser("run", help="run a scene or one of the paper's experiments", epilog=epilog,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    r.add_argument("scene", choices=[sc.name for sc in known],  # argparse %-formats help
+                   help="; ".join(f"{sc.name}: {sc.description}" for sc in known).replace("%", "%%"))
+    r.add_argument("--backend", choices=["neural", "exact", "both"], default="neural",
+                   help=f"both: {both} only (measures the two side by side)")
+    r.add_argument("--preset", choices=presets, default="quick",
+                   help="paper: the paper's sizes; quick: scaled down, minutes on 2 cores")
+    r.add_argument("--density", choices=["dense", "loose"], default="dense", help=taking("density"))
+    r.add_argument("--nets", default=None,
+                   help=f"neural: a nets directory or shipped name ({taking('nets')})")
+    r.add_argument("--out", required=True, help="output directory (resumed if it holds a run)")
+    r.add_argument("--n", type=_positive("--n"), default=None, help="number of grains")
+    r.add_argument("--steps", type=_positive("--steps"), default=None,
+                   help=f"{taking('steps')}: steps to run (default: the preset's)")
+    r.add_argument("--dt", type=float, default=None)
+    r.add_argument("--seed", type=int, default=0, help=taking("seed"))
+    r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a preset field, e.g. --set duration=0.3 --set side=0.03 (JSON values)")
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
@@ -366,32 +387,18 @@ def cmd_dataset(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    if args.scene == "drop":
-        from .scenes.drop import drop
+    from scenarios import registry
 
-        if args.backend == "both":
-            raise ValueError("--backend both is for vertex_sweep; drop takes neural or exact")
-        m = drop(args.backend, args.out, n=args.n or 4, steps=args.steps, dt=args.dt or 1e-5,
-                 seed=args.seed)
-        print(f"drop ({m['backend']}, {m['n']} grains, {m['steps']} steps): {m['seconds']:.1f} s, "
-              f"Cundall number {m['cundall']:.3g}; at the end wall force / weight "
-              f"{m['wall_force_over_weight']:.3f}, max speed {m['max_speed']:.2e} m/s -> {args.out}/metrics.json")
-        return 0
-    import importlib
-
-    mod = importlib.import_module(f"scenarios.{args.scene}")
-    if args.backend == "both" and args.scene != "vertex_sweep":
-        raise ValueError(f"--backend both is for vertex_sweep; {args.scene} takes neural or exact")
-    kw = {"n": args.n, "dt": args.dt, **_overrides(args.set)}
-    if args.scene == "vertex_sweep":
-        m = mod.run(args.backend, args.preset, args.out, **kw)
-    else:
-        extra = {"density": args.density} if args.scene == "triaxial" else {}
-        m = mod.run(args.backend, args.preset, args.out, nets=args.nets, seed=args.seed, **extra, **kw)
-    keys = ("porosity", "height", "repose_angle_deg", "run_out", "q_over_p_peak", "q_over_p_final",
-            "volumetric_strain_final", "cundall")
-    print(f"{args.scene} ({args.backend}, {args.preset}) -> {args.out}: " + ", ".join(
-        f"{k} {m[k]:.4g}" if isinstance(m[k], float) else f"{k} {m[k]}" for k in keys if k in m))
+    sc = registry.get(args.scene)
+    if args.backend not in sc.backends:
+        takers = ", ".join(n for n in registry.names() if args.backend in registry.get(n).backends)
+        raise ValueError(f"--backend {args.backend} is for {takers}; {sc.name} takes "
+                         f"{' or '.join(sc.backends)}")
+    kw = {"n": args.n, "dt": args.dt, **{k: getattr(args, k) for k in sc.options},
+          **_overrides(args.set)}
+    m = sc.run(args.backend, args.preset, args.out, **kw)
+    print(f"{sc.name} ({args.backend}, {args.preset}) -> {args.out}: " + ", ".join(
+        f"{k} {m[k]:.4g}" if isinstance(m[k], float) else f"{k} {m[k]}" for k in sc.metrics if k in m))
     return 0
 
 

@@ -17,6 +17,7 @@ from jaxdem import analysis
 
 from . import packing
 from .common import MATERIAL, Recorder, config, contact_summary, plot_series, save_figure, write_metrics
+from .registry import Scenario, register
 
 PRESETS = {
     "paper": {"n": 2400, "side": 0.1, "duration": 2.0, "collapse": 5.0, "dt": 1e-5, "every": 1000,
@@ -114,3 +115,12 @@ def run(backend: str = "neural", preset: str = "quick", out: str | Path = "out/c
                                             out / "collapse.png", title, logy=("speed_mean",)))]
     write_metrics(out, metrics)
     return metrics
+
+
+register(Scenario(
+    "column_collapse", "a packed column runs out when its x+ wall is removed (paper Sec. 4.2)",
+    PRESETS, run,
+    metrics={"height": "highest grain top at the end (m)",
+             "repose_angle_deg": "angle of a line fitted to the free surface",
+             "run_out": "front's travel beyond the removed wall (m)",
+             "cundall": "steps x grains / wall second"}))

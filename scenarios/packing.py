@@ -16,6 +16,7 @@ from jaxdem.shapes import sand
 
 from .common import MATERIAL, Recorder, config, contact_summary, lattice, plot_force_distribution, plot_rose, \
     plot_series, presize, random_orientations, scenario_nets, write_metrics
+from .registry import Scenario, register
 
 PRESETS = {
     "paper": {"n": 2400, "side": 0.1, "duration": 2.0, "dt": 1e-5, "every": 1000, "vtk_every": 10,
@@ -110,3 +111,11 @@ def run(backend: str = "neural", preset: str = "quick", out: str | Path = "out/p
         metrics["plots"] = plots(rec, out, f"packing, {backend}, {cfg['n']} grains")
     write_metrics(out, metrics)
     return metrics
+
+
+register(Scenario(
+    "packing", "sand grains inserted on a lattice settle in an open box (paper Sec. 4.1)",
+    PRESETS, run,
+    metrics={"porosity": "porosity of the assembly, wall to wall, floor to the mean surface",
+             "height": "highest grain top (m)",
+             "cundall": "steps x grains / wall second"}))

@@ -22,6 +22,7 @@ from jaxdem.shapes import sand
 
 from .common import KT, RHO, Recorder, config, contact_summary, lattice, plot_series, presize, \
     random_orientations, scenario_nets, write_metrics
+from .registry import Scenario, register
 
 PRESETS = {
     "paper": {"n": 2150, "aspect": 2.0, "kn": 1e16, "isotropic": 0.5, "speed": 0.005, "strain": 0.3,
@@ -137,3 +138,13 @@ def run(backend: str = "neural", preset: str = "quick", out: str | Path = "out/t
                                             xlabel="axial strain"))]
     write_metrics(out, metrics)
     return metrics
+
+
+register(Scenario(
+    "triaxial", "a specimen compacted to 100 kPa, then sheared to 30 % axial strain (paper Sec. 4.3)",
+    PRESETS, run,
+    metrics={"q_over_p_peak": "peak stress ratio q / p",
+             "q_over_p_final": "stress ratio over the last tenth of the shear",
+             "volumetric_strain_final": "ln(V0 / V) at the end (negative: dilated)",
+             "cundall": "steps x grains / wall second"},
+    options=("nets", "seed", "density")))

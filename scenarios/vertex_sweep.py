@@ -21,6 +21,7 @@ import numpy as np
 from jaxdem.scenes.packed import packed_grains
 
 from .common import config, save_figure, write_metrics
+from .registry import Scenario, register
 
 PRESETS = {
     "paper": {"n": 512, "d_eq": 0.1, "side": 1.0, "dt": 1e-4, "vertices": [200, 500, 1000, 2000, 5000],
@@ -89,3 +90,10 @@ def run(backend: str = "both", preset: str = "quick", out: str | Path = "out/ver
                                  f"vertex sweep, {cfg['n']} grains, d_eq {cfg['d_eq']} m"))]
     write_metrics(out, metrics)
     return metrics
+
+
+register(Scenario(
+    "vertex_sweep", "Cundall numbers of the backends on one thread as meshes get finer (paper Sec. 5.2)",
+    PRESETS, run,
+    metrics={"cundall": "Cundall number per backend and vertex count (1 thread)"},
+    options=(), backends=("neural", "exact", "both")))
