@@ -47,6 +47,7 @@ def _collision(add, backend: str, law_parts=law.DEFAULT):
     return sim, out
 
 
+@pytest.mark.slow
 def test_a_registered_kernel_runs_a_scene_like_the_built_in_one():
     """Two mesh spheres through the toy kernel collide as analytic spheres do: the same
     trajectory, momentum kept, the bounce elastic."""
@@ -110,6 +111,7 @@ def test_law_parts_compose_and_report_their_energy():
         _sliding_sphere(("normal", "sticky"), 0.3)
 
 
+@pytest.mark.slow
 def test_the_step_returns_the_rows_a_fresh_evaluation_would_give():
     """contacts() reads the rows of the last step: they are the geometry of the final state (a
     fresh evaluation of it gives the same bodies, normals, points and normal forces)."""
