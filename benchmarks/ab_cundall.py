@@ -85,21 +85,31 @@ def run_once(tree: Path, cmd: list[str], python: str) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def measure(row: Row, trees: dict[str, Path], rounds: int, args: argparse.Namespace,
-            save) -> dict:
+def same_commit(tree: Path, expected: str) -> None:
+    """Fail when `tree` no longer is at the commit recorded at the start (moved mid-run)."""
+    now = commit(tree)
+    if now != expected:
+        raise RuntimeError(f"{tree} moved from {expected} to {now} during the benchmark")
+
+
+def measure(row: Row, trees: dict[str, Path], commits: dict[str, str], rounds: int,
+            args: argparse.Namespace, save) -> dict:
     """`rounds` interleaved runs of `row` in each tree; the raw Cundall numbers and medians."""
     cmd = bench_args(row, args)
     raw: dict[str, list[float]] = {side: [] for side in trees}
     res = {"row": row.name, "command": "python " + shlex.join(cmd), "raw": raw}
     for k in range(rounds):
         for side, tree in trees.items():
+            same_commit(tree, commits[side])
             m = run_once(tree, cmd, args.python)
+            same_commit(tree, commits[side])
             raw[side].append(m["cundall"])
-            print(f"{row.name} round {k + 1}/{rounds} {side}: Cundall {m['cundall']:.4g} "
-                  f"(seconds_all {m.get('seconds_all')})", flush=True)
+            print(f"{dt.datetime.now():%H:%M:%S} {row.name} round {k + 1}/{rounds} {side}: "
+                  f"Cundall {m['cundall']:.4g} (seconds_all {m.get('seconds_all')})", flush=True)
             save(res)
     res.update({side: statistics.median(v) for side, v in raw.items()})
     res["ratio"] = res["new"] / res["old"]
+    res["paired"] = statistics.median(n / o for o, n in zip(raw["old"], raw["new"]))
     return res
 
 
@@ -113,13 +123,14 @@ def render(results: list[dict], meta: dict) -> str:
              f"Each row: {meta['rounds']} rounds of old then new, each a fresh process of the row's "
              "command with that tree's PYTHONPATH; Cundall = steps x grains / wall second "
              "(the median of the process's --repeats timings); medians over rounds; "
-             "new/old < 1 means the new tree is slower.", "",
-             "| row | median old | median new | new/old | old raw | new raw |",
-             "|---|---|---|---|---|---|"]
+             "new/old < 1 means the new tree is slower; paired: the median of each round's new / old "
+             "(the two runs of a round are neighbours in time).", "",
+             "| row | median old | median new | new/old | paired new/old | old raw | new raw |",
+             "|---|---|---|---|---|---|---|"]
     for r in results:
         fmt = lambda v: ", ".join(f"{x:.4g}" for x in v)  # noqa: E731
         lines.append(f"| {r['row']} | {r['old']:.4g} | {r['new']:.4g} | {r['ratio']:.3f} | "
-                     f"{fmt(r['raw']['old'])} | {fmt(r['raw']['new'])} |")
+                     f"{r['paired']:.3f} | {fmt(r['raw']['old'])} | {fmt(r['raw']['new'])} |")
     lines += ["", "Row commands (in each tree's directory):", ""]
     lines += [f"    {r['row']}: {r['command']}" for r in results]
     return "\n".join(lines + [MARK_END]) + "\n"
@@ -154,6 +165,7 @@ def main() -> None:
             "date": dt.datetime.now().isoformat(timespec="minutes"),
             **{side: str(t) for side, t in trees.items()},
             **{f"{side}_commit": commit(t) for side, t in trees.items()}}
+    commits = {side: meta[f"{side}_commit"] for side in trees}
     results: list[dict] = []
 
     def save(partial: dict | None = None) -> None:
@@ -163,7 +175,7 @@ def main() -> None:
             args.json.write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
 
     for row in rows_from(args):
-        results.append(measure(row, trees, args.rounds, args, save))
+        results.append(measure(row, trees, commits, args.rounds, args, save))
         save()
     section = render(results, meta)
     write_section(args.out, section, MARK_BEGIN, MARK_END)
