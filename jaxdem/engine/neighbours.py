@@ -5,9 +5,12 @@ runner's to choose and grow; the Model and State know nothing of it)."""
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import jax
-from jax_md import partition
+
+if TYPE_CHECKING:  # jax-md takes seconds to import: only the runner's list building loads it
+    from jax_md import partition
 
 Array = jax.Array
 
