@@ -526,14 +526,21 @@ def test_a_particle_behind_a_wall_is_refused_by_name():
     Simulation(inside, dt=1e-5)  # the same scene inside its box builds
 
 
-def test_a_blow_up_that_leaves_the_domain_is_reported_not_followed():
-    """Grains launched out of the neighbour-list domain by a blow-up raise at once; the domain
-    is not grown after them (growing it for a 100 m/s grain asked for 23 GB at paper size)."""
+@pytest.mark.parametrize("how,message", [
+    ("run", "speed above 100.0 m/s at step 1 .particle 1"),
+    ("rollout", "speed above 100.0 m/s after a rollout of 2000 steps")])
+def test_a_blow_up_that_leaves_the_domain_is_reported_not_followed(how, message):
+    """Grains launched out of the neighbour-list domain by a blow-up raise at once, in a run and
+    while a rollout is sized; the domain is not grown after them (growing it for a 100 m/s grain
+    asked for 23 GB at paper size)."""
     sc = Scene(gravity=(0, 0, 0))
     sc.add_spheres(0.01, [[0.0, 0.0, 0.0], [0.03, 0.0, 0.0]], velocities=[[0, 0, 0], [500.0, 0, 0]])
     with jax.enable_x64(True):
         sim = Simulation(sc, dt=1e-5)
         before = np.copy(sim.domain[1] - sim.domain[0])
-        with pytest.raises(SimulationError, match="speed above 100.0 m/s at step 1 .particle 1"):
-            sim.run(2000, chunk=2000, log=lambda *_: None)  # 500 m/s: 10 m out in the chunk
+        with pytest.raises(SimulationError, match=message):
+            if how == "run":
+                sim.run(2000, chunk=2000, log=lambda *_: None)  # 500 m/s: 10 m out in the chunk
+            else:
+                sim.rollout(2000, log=lambda *_: None)
         assert np.array_equal(sim.domain[1] - sim.domain[0], before)

@@ -1,6 +1,5 @@
 """The extension points through the public API: a geometry kernel, a contact-law part and a
-wall controller registered by a user; the contact rows a step returns, the compile cache's key,
-and a rollout that blows up."""
+wall controller registered by a user; the contact rows a step returnsand the compile cache's key."""
 
 from __future__ import annotations
 
@@ -14,7 +13,7 @@ import pytest
 from jaxdem.contact import sphere as sphere_geometry
 from jaxdem.contact.kernels import KERNELS, PairBatch, kernel
 from jaxdem.contact.rows import geometry
-from jaxdem.engine import Scene, Simulation, SimulationError, law, walls
+from jaxdem.engine import Scene, Simulation, law, walls
 from jaxdem.shapes import sphere
 
 D = 0.01
@@ -151,19 +150,6 @@ def test_a_per_wall_friction_after_a_scalar_one_compiles_anew():
         sim.run(2000, chunk=500, log=lambda *_: None)
     assert float(sim.state.v[0, 0]) < 0.9 * v0
     assert len(sim._chunks) == 2
-
-
-def test_a_rollout_that_blows_up_raises_without_growing_the_domain():
-    """A grain launched out of the neighbour domain while a rollout is sized raises at once,
-    naming the cause; the domain is not grown after it."""
-    sc = Scene(gravity=(0, 0, 0))
-    sc.add_spheres(0.01, [[0.0, 0.0, 0.0], [0.03, 0.0, 0.0]], velocities=[[0, 0, 0], [500.0, 0, 0]])
-    with jax.enable_x64(True):
-        sim = Simulation(sc, dt=1e-5)
-        before = np.copy(sim.domain[1] - sim.domain[0])
-        with pytest.raises(SimulationError, match="speed above 100.0 m/s after a rollout of 2000 steps"):
-            sim.rollout(2000, log=lambda *_: None)
-        assert np.array_equal(sim.domain[1] - sim.domain[0], before)
 
 
 @walls.controller("oscillate")
