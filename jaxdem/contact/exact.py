@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..geometry import exact_pair_contacts
+from ..geometry import exact_pair_contacts, exact_pair_contacts_and_gaps
 from ..quaternions import quat_to_matrix
 from ..shapes import Shape
 from .clip import clip_mesh
@@ -28,26 +28,36 @@ Array = jax.Array
 # runs on another thread, where float64 returns would be refused; unit-frame fields need no more.
 CALLBACK_DTYPE = np.float32
 NAMES = ("flag", "volume", "area", "point", "normal")
+FIELDS = NAMES + ("S", "G", "gap")  # what an incremental evaluation keeps
+VECTORS = ("point", "normal", "S", "G")
 
 
-def _host(kinds: tuple[tuple[Shape, Shape, float], ...], workers: int, dtype):
-    def run(rel, q_rel, kind, cand):
-        rel, q_rel, kind = np.asarray(rel), np.asarray(q_rel), np.asarray(kind)
-        cand = np.asarray(cand, bool)
-        shp = cand.shape
-        rel, q_rel, kind, cand = rel.reshape(-1, 3), q_rel.reshape(-1, 4), kind.reshape(-1), cand.reshape(-1)
-        out = {"flag": np.zeros(len(cand), bool), "volume": np.zeros(len(cand)),
-               "area": np.zeros(len(cand)), "point": np.zeros((len(cand), 3)),
-               "normal": np.zeros((len(cand), 3))}
-        for k, (shape_a, shape_b, scale) in enumerate(kinds):
-            sel = np.flatnonzero(cand & (kind == k))
-            if len(sel):
+def _host(kinds: tuple, workers: int, dtype, search: float):
+    """The host function of one call: unit-frame fields of the live rows, zero elsewhere;
+    with search > 0 also S, G and the gap of the rows without contact (capped at search)."""
+    names = FIELDS if search > 0 else NAMES
+
+    def run(rel, q_rel, kind, live):
+        rel, q_rel = np.asarray(rel).reshape(-1, 3), np.asarray(q_rel).reshape(-1, 4)
+        kind, live = np.asarray(kind).reshape(-1), np.asarray(live, bool).reshape(-1)
+        out = {n: np.zeros((len(live),) + ((3,) if n in VECTORS else ()), bool if n == "flag" else float)
+               for n in names}
+        for k, spec in enumerate(kinds):
+            sel = np.flatnonzero(live & (kind == k))
+            if spec is None or not len(sel):
+                continue
+            shape_a, shape_b, scale = spec
+            if search > 0:
+                g, gap = exact_pair_contacts_and_gaps(shape_a, shape_b, rel[sel], q_rel[sel],
+                                                      scale_b=scale, search=search, workers=workers)
+                out["gap"][sel] = gap
+            else:
                 g = exact_pair_contacts(shape_a, shape_b, rel[sel], q_rel[sel], scale_b=scale,
                                         workers=workers)
-                for name in out:
+            for name in names:
+                if name != "gap":
                     out[name][sel] = getattr(g, name)
-        return tuple(out[n].reshape(shp + out[n].shape[1:]).astype(bool if n == "flag" else dtype)
-                     for n in NAMES)
+        return tuple(out[n].astype(bool if n == "flag" else dtype) for n in names)
     return run
 
 
@@ -61,11 +71,11 @@ MESSAGE = ("the exact backend's pair geometry comes from manifold3d through a ho
            "with analytic spheres")
 
 
-def _host_call(host, shapes, rel, q_rel, kind, cand):
+def _host_call(host, shapes, rel, q_rel, kind, live):
     """The batched host call, with a JVP rule that refuses by name (not JAX's generic error)."""
     @jax.custom_jvp
     def call(rel, q_rel):
-        return jax.pure_callback(host, shapes, rel, q_rel, kind, cand, vmap_method="broadcast_all")
+        return jax.pure_callback(host, shapes, rel, q_rel, kind, live, vmap_method="broadcast_all")
 
     @call.defjvp
     def _refuse(primals, tangents):
@@ -74,22 +84,35 @@ def _host_call(host, shapes, rel, q_rel, kind, cand):
     return call(rel, q_rel)
 
 
+def unit_fields(kinds: tuple, workers: int, rel: Array, q_rel: Array, kind: Array, live: Array,
+                search: float = 0.0) -> dict[str, Array]:
+    """Exact fields of the live rows (R,) in A's unit frame, from one host call: flag, volume,
+    area, point, normal; with search > 0 also S, G (dV/du, dV/dtheta) and the gap of the rows
+    without contact, capped at `search`. kinds[k]: (shape A, shape B, d_B / d_A) of kind k,
+    None where another kernel serves it."""
+    names = FIELDS if search > 0 else NAMES
+    r, f, c = live.shape, rel.dtype, CALLBACK_DTYPE
+    shapes = tuple(jax.ShapeDtypeStruct(r + ((3,) if n in VECTORS else ()), bool if n == "flag" else c)
+                   for n in names)
+    out = _host_call(_host(kinds, workers, c, search), shapes, rel, q_rel, kind, live)
+    return {n: a.astype(f) if a.dtype != bool else a & live for n, a in zip(names, out)}
+
+
+def to_world(g: dict[str, Array], x_a: Array, q_a: Array, d_a: Array) -> dict[str, Array]:
+    """World-frame flag, volume, area, point and normal of unit-frame fields (A's frame)."""
+    rot_a = quat_to_matrix(q_a)
+    return {"flag": g["flag"], "volume": g["volume"] * d_a ** 3, "area": g["area"] * d_a ** 2,
+            "point": x_a + jnp.einsum("...ij,...j->...i", rot_a, g["point"]) * d_a[..., None],
+            "normal": jnp.einsum("...ij,...j->...i", rot_a, g["normal"])}
+
+
 def pair_geometry(static, x_a: Array, q_a: Array, x_b: Array, q_b: Array, d_a: Array,
                   kind: Array, candidate: Array) -> dict[str, Array]:
     """World-frame exact fields of candidate pairs (P,); static = (kinds, workers) with kinds
     a tuple of (shape A, shape B, d_B / d_A) indexed by `kind`."""
     kinds, workers = static
     rel, q_rel = relative_pose(x_a, q_a, x_b, q_b, d_a)
-    p, f, c = candidate.shape, x_a.dtype, CALLBACK_DTYPE
-    shapes = tuple(jax.ShapeDtypeStruct(p + ((3,) if n in ("point", "normal") else ()),
-                                        bool if n == "flag" else c) for n in NAMES)
-    flag, vol, area, point, normal = (
-        a.astype(f) if a.dtype != bool else a for a in _host_call(
-            _host(kinds, workers, c), shapes, rel, q_rel, kind, candidate))
-    rot_a = quat_to_matrix(q_a)
-    return {"flag": flag & candidate, "volume": vol * d_a ** 3, "area": area * d_a ** 2,
-            "point": x_a + jnp.einsum("...ij,...j->...i", rot_a, point) * d_a[..., None],
-            "normal": jnp.einsum("...ij,...j->...i", rot_a, normal)}
+    return to_world(unit_fields(kinds, workers, rel, q_rel, kind, candidate), x_a, q_a, d_a)
 
 
 def plane_rows(shape: Shape, x: Array, q: Array, d: Array, wall_x: Array,

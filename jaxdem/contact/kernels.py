@@ -25,7 +25,9 @@ from typing import Any, Callable
 import jax
 import jax.numpy as jnp
 
-from . import exact, neural, sphere
+from . import exact, incremental, neural, sphere
+from .buffer import compact
+from .neural import relative_pose
 from .rows import Geometry, geometry
 
 Array = jax.Array
@@ -105,24 +107,95 @@ class SpherePair:
                         g["normal"], g["point"]), {}
 
 
+def _exact_rows(kinds: tuple, workers: int, b: PairBatch, at: Array, live: Array, rel: Array,
+                q_rel: Array, search: float = 0.0) -> dict[str, Array]:
+    """Unit-frame exact fields of the buffer rows `at` (live ones) from one host call, or zeros
+    without a call in a step where no row is live."""
+    def call():
+        return exact.unit_fields(kinds, workers, rel[at], q_rel[at], b.kind[at], live, search)
+    empty = jax.eval_shape(call)
+    return jax.lax.cond(jnp.any(live), call,
+                        lambda: jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), empty))
+
+
+def _scatter(fields: dict[str, Array], at: Array, live: Array, slots: int) -> dict[str, Array]:
+    """Buffer rows back at their slots (P,), zero at the others."""
+    dst = jnp.where(live, at, slots)
+    return {k: jnp.zeros((slots,) + v.shape[1:], v.dtype).at[dst].set(v, mode="drop")
+            for k, v in fields.items()}
+
+
+def _slot_rows(unit: dict[str, Array], b: PairBatch) -> Geometry:
+    """One world-frame row per slot from unit-frame exact fields."""
+    g = exact.to_world(unit, b.x_a, b.q_a, b.d_a)
+    point = contact_point(g["point"], g["normal"], b.x_a, b.x_b, b.d_a, b.d_b)
+    return geometry(jnp.arange(b.mask.shape[0]), g["flag"], g["volume"], g["area"], g["normal"],
+                    point)
+
+
 @kernel("exact")
 @dataclass(frozen=True)
 class ExactPair:
-    """manifold3d Booleans through one host call per step for all the kinds it serves; one row
-    per slot. kinds[k]: (shape A, shape B, d_B / d_A) of kind k, None where another kernel does."""
+    """manifold3d Booleans through one host call per step for all the kinds it serves, on the
+    candidates compacted into its `candidates` buffer (with no buffer: on the masked rows as
+    given, e.g. a fallback's); one row per slot. kinds[k]: (shape A, shape B, d_B / d_A) of
+    kind k, None where another kernel does."""
 
     kinds: tuple
     workers: int = 2
-    buffers: tuple[str, ...] = ()
+    buffers: tuple[str, ...] = ("candidates",)
     differentiable: bool = False
     label: str = ""
 
     def rows(self, params, b: PairBatch, caps) -> tuple[Geometry, dict]:
-        g = exact.pair_geometry((self.kinds, self.workers), b.x_a, b.q_a, b.x_b, b.q_b, b.d_a,
-                                b.kind, b.mask)
-        point = contact_point(g["point"], g["normal"], b.x_a, b.x_b, b.d_a, b.d_b)
-        return geometry(jnp.arange(b.mask.shape[0]), g["flag"], g["volume"], g["area"],
-                        g["normal"], point), {}
+        slots = b.mask.shape[0]
+        rel, q_rel = relative_pose(b.x_a, b.q_a, b.x_b, b.q_b, b.d_a)
+        if not self.buffers:
+            at, live, stats = jnp.arange(slots), b.mask, {}
+        else:
+            name = buffer_name("candidates", self.label)
+            _, at, live = compact(b.mask, caps[name])
+            stats = {f"need_{name}": jnp.sum(b.mask), "refreshed": jnp.sum(b.mask)}
+        unit = _scatter(_exact_rows(self.kinds, self.workers, b, at, live, rel, q_rel), at, live,
+                        slots)
+        return _slot_rows(unit, b), stats
+
+
+@kernel("incremental")
+@dataclass(frozen=True)
+class IncrementalExact:
+    """Exact geometry evaluated again only where the pose change since a pair's last
+    evaluation could matter (`jaxdem.contact.incremental`); the others follow the expansion of
+    their volume. Keeps a memory per neighbour slot; the due slots go to the host compacted in
+    its `refresh` buffer, in one call, and a step with none due makes no call. tol = 0
+    evaluates every candidate every step (the exact backend); `search`: the largest gap
+    measured for a separated candidate (units of d_eq of the pair's object)."""
+
+    kinds: tuple
+    tol: float
+    workers: int = 2
+    search: float = 0.05
+    buffers: tuple[str, ...] = ("refresh",)
+    differentiable: bool = False
+    label: str = ""
+
+    def init_memory(self, slots: int, dtype) -> dict[str, Array]:
+        return incremental.init_memory(slots, dtype)
+
+    def rows(self, params, b: PairBatch, caps, memory) -> tuple[Geometry, dict, dict]:
+        rel, q_rel = relative_pose(b.x_a, b.q_a, b.x_b, b.q_b, b.d_a)
+        reach = jnp.asarray([0.0 if k is None else k[2] * k[1].r_bound for k in self.kinds],
+                            rel.dtype)[b.kind]
+        mem = incremental.forget(memory, b.mask)
+        du, dtheta = incremental.pose_change(mem, rel, q_rel)
+        due = incremental.due(mem, b.mask, incremental.motion(du, dtheta, reach), self.tol)
+        name = buffer_name("refresh", self.label)
+        _, at, live = compact(due, caps[name])
+        fresh = _exact_rows(self.kinds, self.workers, b, at, live, rel, q_rel,
+                            self.search if self.tol > 0 else 0.0)
+        mem = incremental.refreshed(mem, fresh, at, live, rel, q_rel)
+        unit = incremental.current(mem, b.mask, due, du, dtheta)
+        return _slot_rows(unit, b), {f"need_{name}": jnp.sum(due), "refreshed": jnp.sum(due)}, mem
 
 
 @kernel("neural")

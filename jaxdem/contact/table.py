@@ -6,7 +6,8 @@ driver's dispatch table, keyed by species instead of geometry type).
     neural    NeuralPair / PotentialPair per kind,          SpherePair, SphereWall
               NeuralWall per species; with fallback='exact'
               wrapped in FallbackPair / FallbackWall
-    exact     one ExactPair for all kinds, ExactWall        (spheres are always analytic)
+    exact     one ExactPair for all kinds (IncrementalExact  (spheres are always analytic)
+              with a tolerance > 0), ExactWall
     NAME      a kernel registered as NAME (`@kernel`) whose class builds its own pair kernels,
               `for_pair(species_a, species_b, label)`, and optionally `for_wall(species, label)`
               (else walls as above: analytic for spheres, mesh clipping for meshes)
@@ -18,8 +19,9 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from ..shapes import Shape
-from .kernels import (KERNELS, ExactPair, ExactWall, FallbackPair, FallbackWall, NeuralPair,
-                      NeuralWall, PotentialPair, SpherePair, SphereWall)
+from .kernels import (KERNELS, ExactPair, ExactWall, FallbackPair, FallbackWall,
+                      IncrementalExact, NeuralPair, NeuralWall, PotentialPair, SpherePair,
+                      SphereWall)
 
 BUILT_IN = ("auto", "neural", "exact")
 
@@ -57,9 +59,10 @@ def _distinct(per: list) -> tuple[tuple, tuple[int, ...]]:
 
 
 def build(species: list[Species], backend: str, pairs: bool, walls: bool, nets, workers: int,
-          fallback: str | None, confidence: float) -> tuple[Table, tuple, tuple]:
+          fallback: str | None, confidence: float, tolerance: float = 0.0) -> tuple[Table, tuple, tuple]:
     """(Table, pair kernels' params, wall kernels' params) of a scene. `pairs`/`walls`: the
-    scene has that interaction (else its table is empty: not traced, not evaluated)."""
+    scene has that interaction (else its table is empty: not traced, not evaluated).
+    `tolerance` > 0: the exact backend's pairs are evaluated incrementally (IncrementalExact)."""
     from flax import nnx
 
     from ..nets.potential import PotentialNet
@@ -76,9 +79,13 @@ def build(species: list[Species], backend: str, pairs: bool, walls: bool, nets, 
         pair_k = [custom.for_pair(species[a], species[b], "" if single else f"{a}-{b}") for a, b in ks]
         pair_p = [None] * len(ks)
     elif pairs and (spheres or backend == "exact"):
-        k = SpherePair() if spheres else ExactPair(
-            tuple((species[a][0], species[b][0], species[b][1] / species[a][1]) for a, b in ks),
-            int(workers))
+        spec = tuple((species[a][0], species[b][0], species[b][1] / species[a][1]) for a, b in ks)
+        if spheres:
+            k = SpherePair()
+        elif tolerance > 0:
+            k = IncrementalExact(spec, float(tolerance), int(workers))
+        else:
+            k = ExactPair(spec, int(workers))
         pair_k, pair_p = [k] * len(ks), [None] * len(ks)
     elif pairs:
         conf = confidence if fallback == "exact" else 0.0
@@ -94,7 +101,7 @@ def build(species: list[Species], backend: str, pairs: bool, walls: bool, nets, 
                 oa, ob = (b, a) if rev[n_kind] else (a, b)  # the exact geometry oriented as the nets
                 spec = [None] * len(ks)
                 spec[n_kind] = (species[oa][0], species[ob][0], species[ob][1] / species[oa][1])
-                k = FallbackPair(k, ExactPair(tuple(spec), int(workers)))
+                k = FallbackPair(k, ExactPair(tuple(spec), int(workers), buffers=()))
             pair_k.append(k)
             pair_p.append(params)
     wall_k: list = []

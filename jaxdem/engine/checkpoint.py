@@ -53,9 +53,12 @@ def restore(sim, path) -> None:
             for k in ("x", "v", "force", "on")})
         stats = {k: jnp.asarray(raw["stats"].get(k, jnp.zeros_like(v)), v.dtype)
                  for k, v in sim.state.stats.items()}
-        sim.state = sim.state.replace(  # pair springs of the saved neighbour slots
-            hist_ij=jnp.asarray(raw["hist_ij"], jnp.int32),
-            hist_f=jnp.asarray(raw["hist_f"], sim.state.hist_f.dtype), stats=stats, **fields)
+        hist_ij = jnp.asarray(raw["hist_ij"], jnp.int32)
+        cold = lambda a: jnp.zeros((hist_ij.shape[1],) + a.shape[1:], a.dtype)  # noqa: E731
+        sim.state = sim.state.replace(  # pair springs of the saved neighbour slots; kernel
+            hist_ij=hist_ij,  # memories are caches, restored empty (evaluated afresh)
+            hist_f=jnp.asarray(raw["hist_f"], sim.state.hist_f.dtype),
+            memory=jax.tree.map(cold, sim.state.memory), stats=stats, **fields)
         sim.capacity = {k: int(meta["capacity"].get(k, c)) for k, c in sim.capacity.items()}
         if sim.nbrs is not None:
             base = int(sim.allocate_neighbours(sim.state.x, 0).idx.shape[1])

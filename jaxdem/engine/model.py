@@ -119,8 +119,8 @@ def _family(kernels: tuple) -> str | None:
     return _FAMILY.get(kernels[0].name, "neural")
 
 
-@_pytree(data=("x", "q", "v", "pi", "force", "torque", "hist_ij", "hist_f", "hist_w", "walls",
-               "t", "step", "stats"))
+@_pytree(data=("x", "q", "v", "pi", "force", "torque", "hist_ij", "hist_f", "hist_w", "memory",
+               "walls", "t", "step", "stats"))
 @dataclass(frozen=True)
 class State:
     x: Array  # (N, 3) centroid positions
@@ -132,6 +132,7 @@ class State:
     hist_ij: Array  # (2, P) the pair (i, j) of each neighbour slot whose spring hist_f holds
     hist_f: Array  # (P, 3) pair springs: tangential force on j
     hist_w: Array  # (N, W, 3) particle-wall springs: tangential force on the particle
+    memory: tuple  # per distinct pair kernel: its memory per neighbour slot (None: keeps none)
     walls: WallState  # points, velocities, reactions and presence of the walls
     t: Array
     step: Array
@@ -142,17 +143,21 @@ class State:
 
 
 def zeros_state(x: Array, q: Array, v: Array, omega_body: Array, inertia: Array,
-                walls: WallState, buffers: tuple[str, ...] = ()) -> State:
+                walls: WallState, buffers: tuple[str, ...] = (), pair_kernels: tuple = ()) -> State:
     """A State at rest in its history; angular momentum from a body-frame angular velocity;
-    `buffers`: the Model's capacity names, whose needs each step reports."""
+    `buffers`: the Model's capacity names, whose needs each step reports; `pair_kernels`: the
+    Model's (those with `init_memory` get an empty memory)."""
     n, w = x.shape[0], walls.x.shape[0]
     z = jnp.zeros((n, 3), x.dtype)
     stats = {"contacts_pp": jnp.zeros((), jnp.int32), "contacts_pb": jnp.zeros((), jnp.int32),
              "elastic": jnp.zeros((), x.dtype),
              "out_of_range": jnp.zeros((), jnp.int32), "unsure": jnp.zeros((), jnp.int32),
+             "candidates": jnp.zeros((), jnp.int32), "refreshed": jnp.zeros((), jnp.int32),
              **{f"need_{k}": jnp.zeros((), jnp.int32) for k in buffers}}
     return State(x=x, q=q, v=v, pi=omega_body * inertia, force=z, torque=z,
                  hist_ij=jnp.full((2, 1), n, jnp.int32), hist_f=jnp.zeros((1, 3), x.dtype),
                  hist_w=jnp.zeros((n, w, 3), x.dtype),
+                 memory=tuple(k.init_memory(1, x.dtype) if hasattr(k, "init_memory") else None
+                              for k in pair_kernels),
                  walls=walls,
                  t=jnp.zeros((), x.dtype), step=jnp.zeros((), jnp.int32), stats=stats)

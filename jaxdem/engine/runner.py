@@ -42,7 +42,8 @@ class Simulation:
     def __init__(self, scene: Scene, dt: float, backend: str = "auto", nets=None,
                  skin: float | None = None, capacity: dict | None = None,
                  max_speed: float = 100.0, workers: int = 2, dtype=jnp.float64,
-                 fallback: str | None = "exact", confidence: float = 0.0):
+                 fallback: str | None = "exact", confidence: float = 0.0,
+                 tolerance: float = 0.0):
         """backend: "auto" (spheres: sphere; meshes: neural), "neural" or "exact" (meshes), or
         the name of a registered geometry kernel (`jaxdem.contact.kernels`, docs/ARCHITECTURE.md).
         fallback: "exact" gives neural contacts beyond the nets' training range (inner spheres
@@ -51,6 +52,10 @@ class Simulation:
         leaves them to the nets (counted and reported) and keeps the run differentiable.
         confidence: with fallback="exact", contacts whose classifier verdict max(p, 1 - p) is
         below it (e.g. 0.9: p between 0.1 and 0.9) get exact geometry too; 0 (default): off.
+        tolerance (exact backend): 0 evaluates every candidate pair every step; > 0 evaluates
+        a pair again only once its motion since the last evaluation exceeds tolerance x its
+        overlap depth (a separated one: its gap), the volume expanded in between
+        (`jaxdem.contact.incremental`, docs/PHYSICS.md).
         capacity: initial sizes of the kernels' buffers by name (`Model.buffers`: "candidates",
         "contacts", "walls", or per kind "candidates:0-1", ...); the others are sized from the
         first evaluation (x 1.15); all grow, with a rerun of the chunk, when a run outgrows them."""
@@ -63,8 +68,12 @@ class Simulation:
             if not 0.0 <= confidence < 1.0 or (confidence > 0 and fallback != "exact"):
                 raise ValueError(f"confidence must be in [0, 1) and needs fallback='exact' (low-"
                                  f"confidence contacts go to the exact backend), got {confidence!r}")
+            if tolerance < 0 or (tolerance > 0 and backend != "exact"):
+                raise ValueError(f"tolerance must be >= 0 and applies to backend='exact' (its "
+                                 f"pairs evaluated incrementally), got {tolerance!r} with "
+                                 f"backend={backend!r}")
             self.model, self.state = build(scene, float(dt), backend, nets, workers, fallback,
-                                           float(confidence), dtype)
+                                           float(confidence), dtype, float(tolerance))
             d = float(np.max(np.asarray(self.model.d_eq)))
             self.skin = 0.1 * d if skin is None else float(skin)
             self._nbr_fn, self.nbrs = self._neighbours()
@@ -116,7 +125,8 @@ class Simulation:
         list at least `neighbour_slots` spare pair slots now, before a run that will need them:
         each growth during a run costs a rerun of its chunk and a recompile. With several kinds,
         each kind's buffer gets the size given for its buffer type."""
-        size = {"candidates": candidates, "contacts": contacts, "walls": walls}
+        size = {"candidates": candidates, "contacts": contacts, "walls": walls,
+                "refresh": candidates}
         self.capacity = {b: _bucket(int(size[b.split(":")[0]])) for b in self.model.buffers}
         if self.nbrs is not None:
             self.nbrs = self.allocate_neighbours(self.state.x, int(neighbour_slots))
@@ -161,6 +171,7 @@ class Simulation:
                            "elastic": s.stats["elastic"], "contacts_pp": s.stats["contacts_pp"],
                            "contacts_pb": s.stats["contacts_pb"],
                            "out_of_range": s.stats["out_of_range"], "unsure": s.stats["unsure"],
+                           "candidates": s.stats["candidates"], "refreshed": s.stats["refreshed"],
                            **{k: v for k, v in s.stats.items() if k.startswith("need_")},
                            "max_speed": jnp.max(jnp.linalg.norm(s.v, axis=-1))}
                     return (s, nb, rows), out

@@ -147,10 +147,12 @@ def _masses(g: _Group) -> tuple[float, np.ndarray, float, float]:
 
 def build(scene: Scene, dt: float, backend: str = "auto", nets=None, workers: int = 2,
           fallback: str | None = "exact", confidence: float = 0.0,
-          dtype=jnp.float64) -> tuple[Model, State]:
+          dtype=jnp.float64, tolerance: float = 0.0) -> tuple[Model, State]:
     """The static Model and the initial State of a scene (call under `jax.enable_x64` for
     float64): masses and inertia per particle, the kernel tables of the chosen backend
-    (`jaxdem.contact.table`), materials, walls. Interactions the scene lacks get no kernels."""
+    (`jaxdem.contact.table`), materials, walls. Interactions the scene lacks get no kernels.
+    tolerance > 0 (exact backend): pairs evaluated again only where the pose change since
+    their last evaluation exceeds it (`jaxdem.contact.incremental`)."""
     props = [_masses(g) for g in scene.groups]
     count = [len(g.x) for g in scene.groups]
     rep = lambda vals: np.repeat(np.asarray(vals), count, axis=0)  # noqa: E731
@@ -168,7 +170,7 @@ def build(scene: Scene, dt: float, backend: str = "auto", nets=None, workers: in
     if all(spheres) and backend != "auto" and custom is None:
         raise ValueError("a scene of spheres uses the analytic sphere backend: backend='auto'")
     table, pp_params, pb_params = kernel_table(species, backend, need_pp, need_pb, nets, workers,
-                                               fallback, confidence)
+                                               fallback, confidence, tolerance)
     f = lambda a: jnp.asarray(a, dtype)  # noqa: E731
     walls, wall_state = build_walls(scene.walls, _wall_mu(scene.mu if scene.wall_mu is None else
                                                           scene.wall_mu, len(scene.walls)), dtype)
@@ -185,7 +187,8 @@ def build(scene: Scene, dt: float, backend: str = "auto", nets=None, workers: in
     q = np.concatenate([g.q for g in scene.groups])
     v = np.concatenate([g.v for g in scene.groups])
     w = np.concatenate([g.w for g in scene.groups])
-    state = zeros_state(f(x), f(q), f(v), f(w), model.inertia, wall_state, model.buffers)
+    state = zeros_state(f(x), f(q), f(v), f(w), model.inertia, wall_state, model.buffers,
+                        model.table.pair)
     return model, state
 
 

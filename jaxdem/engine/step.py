@@ -38,25 +38,36 @@ def _pair_key(ij: Array, n: int) -> Array:
 
 
 def _carried(state: State, idx: Array, n: int) -> State:
-    """The springs of state.hist_ij moved to the slots of idx holding the same pair (zero where
-    the pair is new): one sort, only when the neighbour list was rebuilt or reallocated."""
+    """The per-slot arrays of state.hist_ij (springs, kernel memories) moved to the slots of idx
+    holding the same pair (zero where the pair is new): one sort, only when the neighbour list
+    was rebuilt or reallocated."""
+    slots = idx.shape[1]
+    fresh = lambda a: jnp.zeros((slots,) + a.shape[1:], a.dtype)  # noqa: E731
     if state.hist_ij.shape[1] == 0:
-        return state.replace(hist_ij=idx.astype(jnp.int32),
-                             hist_f=jnp.zeros((idx.shape[1], 3), state.hist_f.dtype))
+        return state.replace(hist_ij=idx.astype(jnp.int32), hist_f=fresh(state.hist_f),
+                             memory=jax.tree.map(fresh, state.memory))
     old = _pair_key(state.hist_ij, n)
-    old = jnp.where((old >= 0) & jnp.any(state.hist_f != 0, -1), old, jnp.iinfo(old.dtype).max)
+    keep = jnp.any(state.hist_f != 0, -1)
+    for m in state.memory:
+        if m is not None:
+            keep = keep | m["ok"]
+    old = jnp.where((old >= 0) & keep, old, jnp.iinfo(old.dtype).max)
     order = jnp.argsort(old)
     keys, new = old[order], _pair_key(idx, n)
     pos = jnp.clip(jnp.searchsorted(keys, new), 0, keys.shape[0] - 1)
     hit = (keys[pos] == new) & (new >= 0)
-    f = jnp.where(hit[:, None], state.hist_f[order[pos]], 0.0)
-    return state.replace(hist_ij=idx.astype(jnp.int32), hist_f=f)
+    src = order[pos]
+
+    def move(a: Array) -> Array:
+        return jnp.where(hit.reshape(hit.shape + (1,) * (a.ndim - 1)), a[src], jnp.zeros((), a.dtype))
+    return state.replace(hist_ij=idx.astype(jnp.int32), hist_f=move(state.hist_f),
+                         memory=jax.tree.map(move, state.memory))
 
 
 def carry_history(state: State, idx: Array, n: int) -> State:
-    """Pair springs aligned with the neighbour slots idx (2, P). History is stored per slot, so
-    a step looks it up and stores it by gathers and scatters; it is carried over by pair only
-    when the slots change (a rebuild, a reallocation, a restart)."""
+    """Pair springs and kernel memories aligned with the neighbour slots idx (2, P). They are
+    stored per slot, so a step looks them up and stores them by gathers and scatters; they are
+    carried over by pair only when the slots change (a rebuild, a reallocation, a restart)."""
     if state.hist_ij.shape != idx.shape:
         return _carried(state, idx, n)
     return jax.lax.cond(jnp.all(state.hist_ij == idx), lambda: state,
@@ -83,7 +94,7 @@ def _served(of: tuple[int, ...], g: int, key: Array) -> Array | bool:
 
 def pair_geometry(model: Model, state: State, idx: Array, caps: dict):
     """Geometry of the neighbour slots idx (2, P) from the pair kernels, normal from i to j:
-    (Geometry, i, j of each row, counts). The object of a pair is its lower species (kinds are
+    (Geometry, i, j of each row, counts, the kernels' new memories). The object of a pair is its lower species (kinds are
     a <= b), or the higher where the kind's nets were trained that way round; swapped rows flip
     the normal and twist back."""
     n, tb = model.n, model.table
@@ -99,12 +110,17 @@ def pair_geometry(model: Model, state: State, idx: Array, caps: dict):
         swap = swap ^ jnp.asarray(tb.reversed, bool)[kind]
     a, b = jnp.where(swap, sj, si), jnp.where(swap, si, sj)
     deep = cand & (dist < model.r_trained[a] + model.r_trained[b])
-    parts, stats = [], {"out_of_range": jnp.sum(deep), "unsure": jnp.zeros((), jnp.int32)}
+    parts, memory = [], list(state.memory)
+    stats = {"out_of_range": jnp.sum(deep), "unsure": jnp.zeros((), jnp.int32),
+             "candidates": jnp.sum(cand)}
     for g, kern in enumerate(tb.pair):
         batch = PairBatch(mask=cand & _served(tb.pair_of, g, kind), kind=kind, x_a=state.x[a],
                           q_a=state.q[a], x_b=state.x[b], q_b=state.q[b], d_a=model.d_eq[a],
                           d_b=model.d_eq[b], deep=deep)
-        geo, st = kern.rows(model.pp_params[g], batch, caps)
+        if memory[g] is None:
+            geo, st = kern.rows(model.pp_params[g], batch, caps)
+        else:  # a kernel that keeps a memory per neighbour slot
+            geo, st, memory[g] = kern.rows(model.pp_params[g], batch, caps, memory[g])
         parts.append(geo)
         stats = _count(stats, st)
     geo = concat(parts)
@@ -112,14 +128,14 @@ def pair_geometry(model: Model, state: State, idx: Array, caps: dict):
     geo = Geometry(src=geo.src, live=geo.live, volume=geo.volume, area=geo.area,
                    normal=jnp.where(flip, -geo.normal, geo.normal), point=geo.point,
                    twist=jnp.where(flip, -geo.twist, geo.twist))
-    return geo.masked(), si[geo.src], sj[geo.src], stats
+    return geo.masked(), si[geo.src], sj[geo.src], stats, tuple(memory)
 
 
 def pair_forces(model: Model, state: State, idx: Array, omega: Array, caps: dict):
     """Forces and torques (N, 3) of all particle-particle contacts, new springs, the contact
-    rows and counts."""
+    rows, counts and the kernels' new memories."""
     n = model.n
-    geo, i, j, stats = pair_geometry(model, state, idx, caps)
+    geo, i, j, stats, memory = pair_geometry(model, state, idx, caps)
     c = geo.point
     nrm = geo.normal
     ri, rj = c - state.x[i], c - state.x[j]
@@ -139,7 +155,7 @@ def pair_forces(model: Model, state: State, idx: Array, omega: Array, caps: dict
         f.ft, mode="drop")
     rows = ContactRows(i=i, j=j, geo=geo, fn=f.fn, ft=f.ft, energy=energy)
     stats = {**stats, "contacts_pp": jnp.sum(geo.live), "elastic": jnp.sum(energy.get("normal", 0.0))}
-    return force, torque, hist_f, rows, stats
+    return force, torque, hist_f, rows, stats, memory
 
 
 def wall_geometry(model: Model, state: State, caps: dict):
@@ -217,9 +233,9 @@ def evaluate(model: Model, state: State, nbrs, caps: tuple = ()) -> tuple[State,
 
     if model.table.pair:
         state = carry_history(state, nbrs.idx, model.n)
-        f, t, hf, rows["pp"], diag = pair_forces(model, state, nbrs.idx, omega, cap)
+        f, t, hf, rows["pp"], diag, memory = pair_forces(model, state, nbrs.idx, omega, cap)
         force, torque = force + f, torque + t
-        new.update(hist_f=hf)
+        new.update(hist_f=hf, memory=memory)
         add(diag)
     if model.table.wall and model.n_walls:
         f, t, wf, hw, rows["pb"], diag = wall_forces(model, state, omega, cap)

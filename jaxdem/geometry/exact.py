@@ -17,7 +17,12 @@ d the signed centroid-plane distance) the wall plays B's role: S = -n A_section.
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
+import atexit
+import os
+import shutil
+import tempfile
 from functools import lru_cache
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -124,6 +129,13 @@ class _PairKernel:
             return NO_CONTACT
         return _derived(*_moments(np.asarray(out.vert_properties)[:, :3], tri, _runs(out, self.b_id)))
 
+    def gap(self, m: Array, search: float) -> float:
+        """Smallest distance between A and B placed by m, capped at `search` (0 where they
+        touch): how far the pair may move before it can come into contact."""
+        if m[0, 3] ** 2 + m[1, 3] ** 2 + m[2, 3] ** 2 >= (self.reach + search) ** 2:
+            return float(search)
+        return float(min(self.a.min_gap(self.b.transform(m), float(search)), search))
+
     def plane(self, normal: Array, distance: float) -> tuple:
         """Contact of the half-space {x · normal >= distance}."""
         if distance >= self.r_a:  # plane beyond the bounding sphere
@@ -168,16 +180,41 @@ def exact_plane_contact(shape: Shape, normal: ArrayLike, distance: float) -> Con
 
 
 # ---- batched evaluation over a process pool -------------------------------------------------
+# Worker tasks name shapes by content hash; each shape is written once to a per-process folder
+# that the workers read on first use, so a step's task carries poses, not meshes.
+_SHAPE_DIR: dict[str, Path] = {}
+
+
+def _publish(shape: Shape) -> tuple[str, str]:
+    """(folder, hash) under which workers find `shape`; written once, atomically."""
+    if "dir" not in _SHAPE_DIR:
+        _SHAPE_DIR["dir"] = Path(tempfile.mkdtemp(prefix="jaxdem-shapes-"))
+        atexit.register(shutil.rmtree, _SHAPE_DIR["dir"], True)
+    path = _SHAPE_DIR["dir"] / f"{shape.hash}.npz"
+    if not path.exists():
+        tmp = path.with_suffix(".tmp.npz")
+        shape.save(tmp)
+        os.replace(tmp, path)
+    return str(_SHAPE_DIR["dir"]), shape.hash
+
+
+@lru_cache(maxsize=32)
+def _shape(ref: tuple[str, str]) -> Shape:
+    return Shape.load(Path(ref[0]) / f"{ref[1]}.npz")
+
 
 def _pair_rows(args: tuple) -> list[tuple]:
-    shape_a, shape_b, scale_b, pos, quat = args
-    k = _kernel(shape_a, shape_b, scale_b)
-    return [k.pair(m) for m in _pose_matrices(pos, quat)]
+    ref_a, ref_b, scale_b, pos, quat, search = args
+    k = _kernel(_shape(ref_a), _shape(ref_b), scale_b)
+    rows = [k.pair(m) for m in _pose_matrices(pos, quat)]
+    if search <= 0:
+        return rows
+    return [r + ((0.0 if r[0] else k.gap(m, search)),) for r, m in zip(rows, _pose_matrices(pos, quat))]
 
 
 def _plane_rows(args: tuple) -> list[tuple]:
-    shape, normals, dists = args
-    k = _kernel(shape, None, 1.0)
+    ref, normals, dists = args
+    k = _kernel(_shape(ref), None, 1.0)
     return [k.plane(n, d) for n, d in zip(normals, dists)]
 
 
@@ -218,15 +255,33 @@ def _split(n: int, workers: int, min_chunk: int = 64) -> list[slice]:
     return [slice(a, b) for a, b in zip(edges[:-1], edges[1:])]
 
 
-def exact_pair_contacts(shape_a: Shape, shape_b: Shape, rel_pos: ArrayLike, rel_quat: ArrayLike,
-                        scale_b: float = 1.0, workers: int | None = None) -> ContactGeometry:
-    """Batched `exact_pair_contact` over poses (N, 3) and (N, 4), spread over worker processes."""
+def _pair_chunks(shape_a: Shape, shape_b: Shape, rel_pos: ArrayLike, rel_quat: ArrayLike,
+                 scale_b: float, workers: int | None, search: float) -> tuple[list, int]:
     pos, quat = np.asarray(rel_pos, float).reshape(-1, 3), np.asarray(rel_quat, float).reshape(-1, 4)
     if len(pos) != len(quat):
         raise ValueError(f"rel_pos has {len(pos)} poses but rel_quat {len(quat)}")
     w = default_workers() if workers is None else int(workers)
-    chunks = [(shape_a, shape_b, float(scale_b), pos[s], quat[s]) for s in _split(len(pos), w)]
+    ra, rb = _publish(shape_a), _publish(shape_b)
+    return [(ra, rb, float(scale_b), pos[s], quat[s], float(search)) for s in _split(len(pos), w)], w
+
+
+def exact_pair_contacts(shape_a: Shape, shape_b: Shape, rel_pos: ArrayLike, rel_quat: ArrayLike,
+                        scale_b: float = 1.0, workers: int | None = None) -> ContactGeometry:
+    """Batched `exact_pair_contact` over poses (N, 3) and (N, 4), spread over worker processes."""
+    chunks, w = _pair_chunks(shape_a, shape_b, rel_pos, rel_quat, scale_b, workers, 0.0)
     return _pack(_run_batched(_pair_rows, chunks, w))
+
+
+def exact_pair_contacts_and_gaps(shape_a: Shape, shape_b: Shape, rel_pos: ArrayLike,
+                                 rel_quat: ArrayLike, scale_b: float = 1.0, search: float = 0.05,
+                                 workers: int | None = None) -> tuple[ContactGeometry, Array]:
+    """`exact_pair_contacts` and, for the poses without contact, the gap between the meshes
+    capped at `search` (0 for contacts), in one pass over the worker pool."""
+    if search <= 0:
+        raise ValueError(f"search must be positive (the largest gap reported), got {search}")
+    chunks, w = _pair_chunks(shape_a, shape_b, rel_pos, rel_quat, scale_b, workers, search)
+    rows = _run_batched(_pair_rows, chunks, w)
+    return _pack([r[:-1] for r in rows]), np.asarray([r[-1] for r in rows], float)
 
 
 def exact_plane_contacts(shape: Shape, normals: ArrayLike, distances: ArrayLike,
@@ -238,5 +293,6 @@ def exact_plane_contacts(shape: Shape, normals: ArrayLike, distances: ArrayLike,
     if len(n) != len(d):
         raise ValueError(f"normals has {len(n)} rows but distances {len(d)}")
     w = default_workers() if workers is None else int(workers)
-    chunks = [(shape, n[s], d[s]) for s in _split(len(n), w)]
+    ref = _publish(shape)
+    chunks = [(ref, n[s], d[s]) for s in _split(len(n), w)]
     return _pack(_run_batched(_plane_rows, chunks, w))

@@ -11,21 +11,27 @@ from .registry import register_scene
 
 
 def collision_scene(contact: str, side: int = 3, speed: float = 0.2, seed: int = 0,
-                    nets: str | None = None, d_eq: float = 0.01, dt: float = 1e-5):
+                    nets: str | None = None, d_eq: float = 0.01, dt: float = 1e-5,
+                    tolerance: float = 0.0, workers: int = 2):
     """An undamped, frictionless, weightless cluster of side^3 sand grains on a lattice of
     spacing 1.5 d_eq (apart), randomly oriented, thrown at its centre at `speed` (plus 25 % random): the
     grains collide many times, in pairs and several at once, and fly apart. contact: 'regressor'
-    (default nets sand-fast) or 'potential' (sand-potential)."""
+    (default nets sand-fast), 'potential' (sand-potential) or 'exact' (manifold3d; with
+    `tolerance` > 0 evaluated incrementally)."""
     import jax
 
     from ..engine import Scene, Simulation
     from ..nets import load_nets
 
-    if contact not in ("regressor", "potential"):
-        raise ValueError(f"contact must be 'regressor' or 'potential', got {contact!r}")
-    bundle = load_nets(nets or ("sand-potential" if contact == "potential" else "sand-fast"))
-    if bundle.contact != contact:
-        raise ValueError(f"nets {nets} hold a {bundle.contact} pp model, not a {contact}")
+    if contact not in ("regressor", "potential", "exact"):
+        raise ValueError(f"contact must be 'regressor', 'potential' or 'exact', got {contact!r}")
+    if tolerance and contact != "exact":
+        raise ValueError("tolerance applies to contact='exact' (incremental exact geometry)")
+    bundle = None
+    if contact != "exact":
+        bundle = load_nets(nets or ("sand-potential" if contact == "potential" else "sand-fast"))
+        if bundle.contact != contact:
+            raise ValueError(f"nets {nets} hold a {bundle.contact} pp model, not a {contact}")
     rng = np.random.default_rng(seed)
     g = (np.arange(side) - 0.5 * (side - 1)) * 1.5 * d_eq
     x = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
@@ -35,6 +41,8 @@ def collision_scene(contact: str, side: int = 3, speed: float = 0.2, seed: int =
     with jax.enable_x64(True):
         sc = Scene(gravity=(0.0, 0.0, 0.0), damping=0.0, mu=0.0, kt=0.0)
         sc.add_particles(sand(400), d_eq, x, q, velocities=v)
+        if contact == "exact":
+            return Simulation(sc, dt=dt, backend="exact", tolerance=tolerance, workers=workers)
         return Simulation(sc, dt=dt, backend="neural", nets=bundle, fallback=None)
 
 

@@ -1,0 +1,121 @@
+"""Incremental exact geometry: a pair's last manifold3d evaluation, expanded in the pose change.
+
+Each neighbour slot keeps the exact fields of its last evaluation (A's unit frame) and the
+relative pose (u0, q0) they were taken at. Between evaluations the overlap volume follows its
+expansion with the exact derivatives the Boolean gives and a secant curvature,
+
+    V = V0 + S . du + (G - u0 x S) . dtheta + (h . du)^2 / 2,    S(du) = S0 + h (h . du),
+
+(dtheta: B's rotation about its own centroid; G is about A's centroid, hence the u0 x S term).
+h h^T is the rank-one Hessian dS/du that matches the change of S between the pair's last two
+evaluations (h = y / sqrt(y . s) with y the change of S and s the translation, where y . s > 0;
+else kept); area |S| and normal -S/|S| follow S, the point stays as evaluated. The law's force
+kn V A n = -kn V S is then the exact gradient of 1/2 kn V^2 of the expanded V in B's
+translation, so the motion between evaluations stays conservative. The error of V is second order in the pose change against the
+overlap depth, so a contact is evaluated again once the largest displacement of B's surface
+relative to A since the evaluation,
+
+    m = |du| + |dtheta| r_B,
+
+exceeds `tol` times its depth V0 / A0; a separated candidate once m reaches its gap (the
+meshes' distance at the evaluation: before that it cannot touch); every slot when it becomes a
+candidate. With tol = 0 every candidate is evaluated every step (the exact backend).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from ..quaternions import quat_conj, quat_mul
+
+Array = jax.Array
+
+
+def init_memory(slots: int, dtype) -> dict[str, Array]:
+    """An empty memory of `slots` neighbour slots: nothing evaluated yet."""
+    z = lambda *s: jnp.zeros((slots,) + s, dtype)  # noqa: E731
+    return {"ok": jnp.zeros(slots, bool), "flag": jnp.zeros(slots, bool), "rel": z(3),
+            "q": z(4).at[:, 0].set(1.0), "volume": z(), "area": z(), "point": z(3),
+            "normal": z(3), "S": z(3), "G": z(3), "gap": z(), "h": z(3)}
+
+
+def rotation_vector(q: Array) -> Array:
+    """Rotation vector (axis x angle) of unit quaternions (w, x, y, z), angle in [0, pi]."""
+    q = jnp.where(q[..., :1] < 0, -q, q)
+    s = jnp.linalg.norm(q[..., 1:], axis=-1, keepdims=True)
+    angle = 2.0 * jnp.arctan2(s, q[..., :1])
+    scale = jnp.where(s > 1e-12, angle / jnp.maximum(s, 1e-300), 2.0)
+    return scale * q[..., 1:]
+
+
+def pose_change(mem: dict, rel: Array, q_rel: Array) -> tuple[Array, Array]:
+    """(du, dtheta) of B relative to A since each slot's evaluation, in A's unit frame."""
+    return rel - mem["rel"], rotation_vector(quat_mul(q_rel, quat_conj(mem["q"])))
+
+
+def motion(du: Array, dtheta: Array, reach: Array) -> Array:
+    """Bound on the displacement of any point of B relative to A (unit frame); `reach`: B's
+    bounding radius in A's units."""
+    return jnp.linalg.norm(du, axis=-1) + jnp.linalg.norm(dtheta, axis=-1) * reach
+
+
+def expanded(mem: dict, du: Array, dtheta: Array) -> tuple[Array, Array]:
+    """(V, S) at the pose change (du, dtheta): V not below zero."""
+    g = mem["G"] - jnp.cross(mem["rel"], mem["S"])
+    hu = jnp.sum(mem["h"] * du, -1)
+    vol = mem["volume"] + jnp.sum(mem["S"] * du, -1) + jnp.sum(g * dtheta, -1) + 0.5 * hu ** 2
+    return jnp.maximum(vol, 0.0), mem["S"] + mem["h"] * hu[..., None]
+
+
+def secant(mem: dict, fresh: dict, rel: Array) -> Array:
+    """The curvature vector h of each slot after an evaluation with fresh S at pose rel: from
+    the change since the last evaluation where both were contacts and y . s > 0, else kept
+    (zero for a slot that is no contact)."""
+    y, s = fresh["S"] - mem["S"], rel - mem["rel"]
+    ys = jnp.sum(y * s, -1)
+    ok = mem["ok"] & mem["flag"] & fresh["flag"] & (ys > 1e-6 * jnp.linalg.norm(y, axis=-1) *
+                                                    jnp.linalg.norm(s, axis=-1))
+    h = jnp.where(ok[:, None], y / jnp.sqrt(jnp.where(ok, ys, 1.0))[:, None], mem["h"])
+    return jnp.where(fresh["flag"][:, None], h, 0.0)
+
+
+def due(mem: dict, candidate: Array, moved: Array, tol: float) -> Array:
+    """Slots to evaluate again: new candidates, contacts moved beyond tol x depth, separated
+    pairs moved as far as their gap (all candidates with tol = 0)."""
+    if tol <= 0:
+        return candidate
+    depth = jnp.where(mem["area"] > 0, mem["volume"] / jnp.maximum(mem["area"], 1e-300), 0.0)
+    stale = jnp.where(mem["flag"], moved > tol * depth, moved >= mem["gap"])
+    return candidate & (~mem["ok"] | stale)
+
+
+def refreshed(mem: dict, fresh: dict, at: Array, live: Array, rel: Array, q_rel: Array) -> dict:
+    """The memory with the fresh fields of the buffer rows `at` (live ones) stored at their
+    slots, taken at the current pose."""
+    slots = mem["ok"].shape[0]
+    dst = jnp.where(live, at, slots)  # padding rows: dropped
+    if "S" in fresh:
+        fresh = {**fresh, "h": secant({k: v[at] for k, v in mem.items()}, fresh, rel[at])}
+    out = {k: v.at[dst].set(fresh[k].astype(v.dtype), mode="drop") for k, v in mem.items()
+           if k in fresh}
+    return {**mem, **out, "ok": mem["ok"].at[dst].set(True, mode="drop"),
+            "rel": mem["rel"].at[dst].set(rel[at], mode="drop"),
+            "q": mem["q"].at[dst].set(q_rel[at], mode="drop")}
+
+
+def current(mem: dict, candidate: Array, now: Array, du: Array, dtheta: Array) -> dict[str, Array]:
+    """Unit-frame fields of every slot: as evaluated where evaluated `now`, elsewhere with the
+    volume expanded; a slot that is no candidate is no contact."""
+    vol, s = expanded(mem, du, dtheta)
+    area = jnp.linalg.norm(s, axis=-1)
+    flag = candidate & mem["flag"] & (now | ((vol > 0) & (area > 0)))
+    keep = now[:, None] | (area[:, None] <= 0)
+    normal = jnp.where(keep, mem["normal"], -s / jnp.where(area > 0, area, 1.0)[:, None])
+    return {"flag": flag, "volume": jnp.where(flag, jnp.where(now, mem["volume"], vol), 0.0),
+            "area": jnp.where(now, mem["area"], area), "point": mem["point"], "normal": normal}
+
+
+def forget(mem: dict, candidate: Array) -> dict:
+    """Slots that are no candidate hold no evaluation (evaluated afresh when they become one)."""
+    return {**mem, "ok": mem["ok"] & candidate}
