@@ -27,7 +27,7 @@ def limit_threads(threads: int | None) -> None:
 
 def cundall(backend: str, n: int = 2400, vertices: int = 400, steps: int = 100,
             threads: int | None = None, nets: str | None = None, d_eq: float = 0.01,
-            side: float = 0.1, dt: float = 1e-5, repeats: int = 1) -> dict:
+            side: float = 0.1, dt: float = 1e-5, repeats: int = 1, tolerance: float = 0.0) -> dict:
     """Build, compile, then time `steps` steps in one chunk `repeats` times (the median counts:
     a few timed steps on shared cores are noisy); returns the figures."""
     import jax
@@ -38,7 +38,7 @@ def cundall(backend: str, n: int = 2400, vertices: int = 400, steps: int = 100,
     t0 = time.perf_counter()
     sim = scene("packed", backend=backend, n=n, vertices=vertices,
                 threads=threads or len(os.sched_getaffinity(0)), dt=dt, nets=nets, d_eq=d_eq,
-                side=side)
+                side=side, tolerance=tolerance)
     build = time.perf_counter() - t0
     compile_s = sim.compile(steps)
     times = []
@@ -55,7 +55,9 @@ def cundall(backend: str, n: int = 2400, vertices: int = 400, steps: int = 100,
             "build_seconds": build, "dt": float(sim.model.dt), "d_eq": d_eq, "side": side,
             "contacts_per_particle": float(np.mean(out["contacts_pp"])) * 2 / n,
             "wall_contacts": float(np.mean(out["contacts_pb"])),
-            "capacity": sim.capacity, "neighbour_slots": int(sim.nbrs.idx.shape[1])}
+            "capacity": sim.capacity, "neighbour_slots": int(sim.nbrs.idx.shape[1]),
+            "tolerance": tolerance,
+            "refresh_fraction": float(np.sum(out["refreshed"]) / max(1, np.sum(out["candidates"])))}
 
 
 def ensemble(members: int = 16, n: int = 60, steps: int = 200, nets: str | None = "sand-fast",
@@ -89,7 +91,7 @@ def ensemble(members: int = 16, n: int = 60, steps: int = 200, nets: str | None 
 
 
 def energy(contact: str, side: int = 3, steps: int = 6000, speed: float = 0.2, seed: int = 0,
-           nets: str | None = None, dt: float = 1e-5) -> dict:
+           nets: str | None = None, dt: float = 1e-5, tolerance: float = 0.0) -> dict:
     """`jaxdem bench energy`: total energy (kinetic + the volume law's elastic 1/2 k_n V^2) of
     the "collision" scene (`jaxdem.scenes.collision`) over `steps`; energy_drift = |E_end - E_0| / E_0 (the grains apart again at
     the end), max_deviation the largest |E - E_0| / E_0 on the way, and the speed."""
@@ -100,7 +102,7 @@ def energy(contact: str, side: int = 3, steps: int = 6000, speed: float = 0.2, s
 
     with jax.enable_x64(True):
         sim = scene("collision", contact=contact, side=side, speed=speed, seed=seed, nets=nets,
-                    dt=dt)
+                    dt=dt, tolerance=tolerance)
         sim.compile(1000)
         t0 = time.perf_counter()
         out = sim.run(steps, chunk=1000, log=lambda *_: None)
@@ -115,3 +117,76 @@ def energy(contact: str, side: int = 3, steps: int = 6000, speed: float = 0.2, s
             "contacts_final": int(contacts[-1]), "max_contacts": int(contacts.max()),
             "contact_steps": int(contacts.sum()), "seconds": seconds,
             "ms_per_step": 1e3 * seconds / steps}
+
+
+def force_errors(rows, ref) -> dict:
+    """Normal contact forces F = fn n of pair rows against reference rows of the same slots:
+    force_error = sum |dF| / sum |F_ref| over contacts of either, force_error_p95 the 95th
+    percentile of |dF| / |F_ref| over the reference's contacts, normal_error_deg the
+    force-weighted mean angle between normals where both have a contact, and the contacts
+    one has and the other not."""
+    import numpy as np
+
+    def force(r):
+        live = np.asarray(r.geo.live)
+        return live, np.where(live[:, None], np.asarray(r.fn)[:, None] * np.asarray(r.geo.normal), 0.0)
+
+    la, fa = force(rows)
+    lb, fb = force(ref)
+    mag = np.linalg.norm(fb, axis=1)
+    d = np.linalg.norm(fa - fb, axis=1)
+    both = la & lb
+    na, nb = np.asarray(rows.geo.normal)[both], np.asarray(ref.geo.normal)[both]
+    angle = np.degrees(np.arctan2(np.linalg.norm(np.cross(na, nb), axis=1), np.sum(na * nb, 1)))
+    return {"force_error": float(d[la | lb].sum() / max(mag.sum(), 1e-300)),
+            "force_error_p95": float(np.percentile(d[lb] / mag[lb], 95)) if lb.any() else 0.0,
+            "normal_error_deg": float(np.sum(angle * mag[both]) / max(mag[both].sum(), 1e-300)),
+            "contacts": int(lb.sum()), "missed": int((lb & ~la).sum()), "extra": int((la & ~lb).sum())}
+
+
+def tolerance(tols=(0.0, 0.01, 0.02, 0.05, 0.1, 0.2), n: int = 2400, vertices: int = 400,
+              steps: int = 50, threads: int | None = None, d_eq: float = 0.01, side: float = 0.1,
+              dt: float = 1e-5, energy_steps: int = 3000) -> list[dict]:
+    """`jaxdem bench tolerance`: incremental exact geometry on the cached packing, one row per
+    tolerance: the Cundall number of `steps` steps after its first evaluation, the fraction
+    of candidate pairs evaluated per step, the contact forces of its last step against a
+    fresh exact evaluation of the same state (`force_errors`), and the energy drift of the
+    undamped collision of 8 grains over `energy_steps` (0: not run)."""
+    import jax
+    import numpy as np
+
+    from .engine.step import evaluate
+    from .scenes import scene
+
+    threads = threads or len(os.sched_getaffinity(0))
+    out = []
+    with jax.enable_x64(True):
+        kw = dict(backend="exact", n=n, vertices=vertices, threads=threads, dt=dt, d_eq=d_eq,
+                  side=side)
+        ref = scene("packed", **kw)
+        ev = jax.jit(evaluate, static_argnums=3)
+        for tol in tols:
+            sim = scene("packed", tolerance=tol, **kw)
+            compile_s = sim.compile(steps)
+            t0 = time.perf_counter()
+            run = sim.run(steps, chunk=steps, log=lambda *_: None)
+            jax.block_until_ready(sim.state.x)
+            seconds = time.perf_counter() - t0
+            state = sim.state.replace(memory=ref.state.memory, stats=ref.state.stats)
+            slots = int(sim.nbrs.idx.shape[1])
+            caps = tuple(sorted({**ref.capacity, "candidates": slots}.items()))
+            _, fresh = ev(ref.model, state, sim.nbrs, caps)
+            row = {"tol": float(tol), "n": n, "steps": steps, "threads": threads,
+                   "seconds": seconds, "cundall": steps * n / seconds,
+                   "compile_seconds": compile_s,
+                   "refresh_fraction": float(np.sum(run["refreshed"]) / max(1, np.sum(run["candidates"]))),
+                   "candidates_per_step": float(np.mean(run["candidates"])),
+                   **force_errors(sim.rows["pp"], fresh["pp"])}
+            if energy_steps:
+                with jax.enable_x64(True):
+                    col = scene("collision", contact="exact", side=2, tolerance=tol, workers=threads)
+                    e_out = col.run(energy_steps, chunk=1000, log=lambda *_: None)
+                e = np.asarray(e_out["kinetic"]) + np.asarray(e_out["elastic"])
+                row["energy_drift"] = float(abs(e[-1] - e[0]) / e[0])
+            out.append(row)
+    return out

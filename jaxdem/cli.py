@@ -119,15 +119,26 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("b", help="run directory to compare with")
     c.add_argument("--out", required=True, help="directory for compare.md and the PNGs")
     b = sub.add_parser("bench", help="measure speed")
-    b.add_argument("what", choices=["cundall", "gradients", "ensemble", "energy"],
+    b.add_argument("what", choices=["cundall", "gradients", "ensemble", "energy", "tolerance"],
                    help="cundall: steps x particles / second on a cached dense packing of sand "
                         "grains; gradients: reverse-mode derivatives of a run against finite "
                         "differences (max_rel_error) and reverse-mode memory per step; "
                         "ensemble: a vmapped friction ensemble against its members one by one "
                         "(speedup); energy: total energy of an undamped, frictionless "
-                        "many-grain collision (energy_drift)")
-    b.add_argument("--contact", choices=["regressor", "potential"], default="regressor",
+                        "many-grain collision (energy_drift); tolerance: incremental exact "
+                        "geometry per tolerance on the packing (Cundall number, fraction "
+                        "evaluated, force errors against exact)")
+    b.add_argument("--contact", choices=["regressor", "potential", "exact"], default="regressor",
                    help="energy: the pp model (default nets sand-fast or sand-potential)")
+    b.add_argument("--tol", type=float, default=0.0,
+                   help="exact backend (cundall, energy): evaluate a pair again only once it "
+                        "has moved tol x its overlap depth since its last evaluation (0: every "
+                        "step)")
+    b.add_argument("--tols", type=float, nargs="+", default=[0.0, 0.01, 0.02, 0.05, 0.1, 0.2],
+                   help="tolerance: the tolerances measured")
+    b.add_argument("--energy-steps", type=int, default=3000,
+                   help="tolerance: steps of the undamped 8-grain collision whose energy drift "
+                        "each row reports (0: none)")
     b.add_argument("--backend", choices=["neural", "exact", "sphere"], default="neural",
                    help="sphere: gradients only")
     b.add_argument("--n", type=_positive("--n"), default=2400)
@@ -195,11 +206,15 @@ def cmd_bench(args: argparse.Namespace) -> int:
         return _bench_ensemble(args)
     if args.what == "energy":
         return _bench_energy(args)
+    if args.what == "tolerance":
+        return _bench_tolerance(args)
+    if args.tol and args.backend != "exact":
+        raise ValueError("--tol applies to --backend exact (incremental exact geometry)")
     if args.backend == "sphere":
         raise ValueError("bench cundall measures sand grains: --backend neural or exact")
     m = cundall(args.backend, n=args.n, vertices=args.vertices, steps=args.steps or 100,
                 threads=args.threads, nets=args.nets, d_eq=args.d_eq, side=args.side, dt=args.dt,
-                repeats=args.repeats)
+                repeats=args.repeats, tolerance=args.tol)
     return _report(args, m, lambda: (
         f"{m['backend']}: {m['n']} grains x {m['steps']} steps in {m['seconds']:.2f} s "
         f"(compile {m['compile_seconds']:.1f} s) on {m['threads']} threads: Cundall number "
@@ -228,11 +243,30 @@ def _bench_ensemble(args: argparse.Namespace) -> int:
 def _bench_energy(args: argparse.Namespace) -> int:
     from .bench import energy
 
-    m = energy(args.contact, steps=args.steps or 6000, nets=args.nets, dt=args.dt)
+    m = energy(args.contact, steps=args.steps or 6000, nets=args.nets, dt=args.dt,
+               tolerance=args.tol)
     return _report(args, m, lambda: (
         f"{m['contact']}: {m['n']} grains, {m['steps']} steps, up to {m['max_contacts']} "
         f"contacts at once: energy drift {m['energy_drift']:.2e} (largest deviation "
         f"{m['max_deviation']:.2e}), {m['ms_per_step']:.2f} ms/step"))
+
+
+def _bench_tolerance(args: argparse.Namespace) -> int:
+    from .bench import tolerance
+
+    rows = tolerance(tuple(args.tols), n=args.n, vertices=args.vertices, steps=args.steps or 50,
+                     threads=args.threads, d_eq=args.d_eq, side=args.side, dt=args.dt,
+                     energy_steps=args.energy_steps)
+    if args.json:
+        print(json.dumps(rows))
+        return 0
+    print("| tol | Cundall | evaluated | force error | p95 | normal (deg) | energy drift |")
+    print("|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['tol']:g} | {r['cundall']:.3g} | {r['refresh_fraction']:.4f} | "
+              f"{r['force_error']:.2e} | {r['force_error_p95']:.2e} | {r['normal_error_deg']:.3f} | "
+              f"{r.get('energy_drift', float('nan')):.2e} |")
+    return 0
 
 
 def _bench_gradients(args: argparse.Namespace) -> int:

@@ -17,9 +17,9 @@ relative to A since the evaluation,
 
     m = |du| + |dtheta| r_B,
 
-exceeds `tol` times its depth V0 / A0; a separated candidate once m reaches its gap (the
-meshes' distance at the evaluation: before that it cannot touch); every slot when it becomes a
-candidate. With tol = 0 every candidate is evaluated every step (the exact backend).
+exceeds `tol` times its depth 2 V0 / A0 (exact for a shallow lens); a separated candidate
+once m reaches its gap (the meshes' distance at the evaluation, from manifold3d: before that it
+cannot touch); every slot when it becomes a candidate. With tol = 0 every candidate is evaluated every step (the exact backend).
 """
 
 from __future__ import annotations
@@ -85,7 +85,7 @@ def due(mem: dict, candidate: Array, moved: Array, tol: float) -> Array:
     pairs moved as far as their gap (all candidates with tol = 0)."""
     if tol <= 0:
         return candidate
-    depth = jnp.where(mem["area"] > 0, mem["volume"] / jnp.maximum(mem["area"], 1e-300), 0.0)
+    depth = jnp.where(mem["area"] > 0, 2.0 * mem["volume"] / jnp.maximum(mem["area"], 1e-300), 0.0)
     stale = jnp.where(mem["flag"], moved > tol * depth, moved >= mem["gap"])
     return candidate & (~mem["ok"] | stale)
 

@@ -114,9 +114,10 @@ def similar_kn(d_eq: float, kn: float = 1e14) -> float:
 
 def packed_simulation(backend: str, n: int, vertices: int, threads: int, dt: float = 1e-5,
                       nets: str | None = None, d_eq: float = 0.01, side: float = 0.1,
-                      fallback: str | None = "exact"):
+                      fallback: str | None = "exact", tolerance: float = 0.0):
     """A Simulation of the cached packed state of n `vertices`-vertex sand grains of d_eq in a
-    box of `side`; `nets`: a nets directory or shipped name (default: the shipped sand nets)."""
+    box of `side`; `nets`: a nets directory or shipped name (default: the shipped sand nets);
+    `tolerance`: the exact backend's (0: every candidate every step)."""
     import jax
 
     from ..engine import Scene, Simulation
@@ -135,7 +136,7 @@ def packed_simulation(backend: str, n: int, vertices: int, threads: int, dt: flo
             if vertices != 400:
                 bundle = retabled(bundle, shape)
         return Simulation(sc, dt=dt, backend=backend, nets=bundle, workers=threads,
-                          fallback=fallback)
+                          fallback=fallback, tolerance=tolerance)
 
 
 def retabled(nets, shape):

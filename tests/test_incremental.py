@@ -1,0 +1,172 @@
+"""Incremental exact geometry: tolerance 0 is the exact backend; a re-evaluated pair equals a
+fresh exact evaluation; between evaluations the volume follows its expansion; a separated pair
+is evaluated before its meshes can touch; the expansion keeps a collision's energy."""
+
+from dataclasses import replace
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxdem.contact.kernels import ExactPair, IncrementalExact, PairBatch
+from jaxdem.engine import Scene, Simulation
+from jaxdem.geometry import exact_pair_contact
+from jaxdem.rotations import axis_angle_to_quat
+from jaxdem.shapes import sand
+
+SHAPE = sand(400)
+KINDS = ((SHAPE, SHAPE, 1.0),)
+
+
+def _batch(xb, qb) -> PairBatch:
+    """One pair, A at the origin unrotated (d_eq 1), B at xb with orientation qb."""
+    one = lambda a: jnp.asarray(a, jnp.float64)[None]  # noqa: E731
+    return PairBatch(mask=jnp.ones(1, bool), kind=jnp.zeros(1, jnp.int32), x_a=jnp.zeros((1, 3)),
+                     q_a=jnp.array([[1.0, 0, 0, 0]]), x_b=one(xb), q_b=one(qb),
+                     d_a=jnp.ones(1), d_b=jnp.ones(1), deep=jnp.zeros(1, bool))
+
+
+def _exact(xb, qb) -> dict:
+    g, _ = ExactPair(KINDS, workers=1).rows(None, _batch(xb, qb), {"candidates": 1})
+    return {"live": bool(g.live[0]), "volume": float(g.volume[0]), "area": float(g.area[0])}
+
+
+def _walk(poses, tol):
+    """The incremental kernel along a sequence of poses: per pose (live, volume, area, refreshed)."""
+    kern = IncrementalExact(KINDS, tol, workers=1)
+    mem, out = kern.init_memory(1, jnp.float64), []
+    for xb, qb in poses:
+        g, stats, mem = kern.rows(None, _batch(xb, qb), {"refresh": 1}, mem)
+        out.append({"live": bool(g.live[0]), "volume": float(g.volume[0]),
+                    "area": float(g.area[0]), "refreshed": int(stats["refreshed"])})
+    return out
+
+
+def test_a_re_evaluated_pair_equals_a_fresh_exact_evaluation():
+    q0 = np.array([1.0, 0, 0, 0])
+    q1 = np.asarray(axis_angle_to_quat(np.array([0.3, 0.5, 0.8]), 0.02))
+    with jax.enable_x64(True):
+        walk = _walk([((0.92, 0.03, 0.0), q0), ((0.80, 0.05, 0.01), q1)], tol=0.1)
+        fresh = _exact((0.80, 0.05, 0.01), q1)
+    assert [w["refreshed"] for w in walk] == [1, 1]  # a new candidate, then moved far
+    assert walk[1]["live"] and fresh["live"]
+    assert walk[1]["volume"] == fresh["volume"] and walk[1]["area"] == fresh["area"]
+
+
+def test_between_evaluations_the_volume_follows_its_expansion():
+    """Second order: a step of 1e-3 d off the evaluated pose errs by far less than the
+    volume's first-order change; the derivative S = dV/du holds to that order."""
+    q0 = np.array([1.0, 0, 0, 0])
+    x0 = np.array([0.90, 0.02, 0.01])
+    du = np.array([-1e-3, 4e-4, 2e-4])
+    with jax.enable_x64(True):
+        walk = _walk([(x0, q0), (x0 + du, q0)], tol=10.0)  # never due again
+        v0, v1 = _exact(x0, q0)["volume"], _exact(x0 + du, q0)["volume"]
+    g = exact_pair_contact(SHAPE, SHAPE, x0, q0)
+    assert walk[1]["refreshed"] == 0
+    assert float(g.S @ du) == pytest.approx(v1 - v0, rel=0.05)  # dV/du = S
+    assert abs(walk[1]["volume"] - v1) < 0.05 * abs(v1 - v0)
+
+
+def test_a_closing_gap_is_evaluated_before_the_meshes_touch():
+    """A separated pair approaching in small steps: every pose at which the exact geometry
+    has a contact has it in the incremental kernel too (the gap bounds the motion), while most
+    poses before are not evaluated."""
+    q = np.asarray(axis_angle_to_quat(np.array([1.0, 2.0, 0.5]), 0.7))
+    xs = [(1.24 - 0.004 * k, 0.01, 0.0) for k in range(60)]  # touching near 1.07
+    with jax.enable_x64(True):
+        walk = _walk([(x, q) for x in xs], tol=0.2)
+        truth = [_exact(x, q)["live"] for x in xs]
+    first = truth.index(True)
+    assert 5 < first < 55
+    assert [w["live"] for w in walk] == truth
+    assert sum(w["refreshed"] for w in walk[:first]) < first / 2
+
+
+def _pile(tol: float, kernel=None) -> Simulation:
+    """Eight grains dropped onto each other (no walls): contacts form, slide and part."""
+    rng = np.random.default_rng(3)
+    x = np.array([[i, j, k] for i in range(2) for j in range(2) for k in range(2)], float) * 0.0093
+    sc = Scene(gravity=(0, 0, 0), damping=0.0)
+    sc.add_particles(SHAPE, 0.01, x, velocities=rng.normal(0, 0.02, (8, 3)))
+    with jax.enable_x64(True):
+        sim = Simulation(sc, dt=1e-5, backend="exact", workers=1, tolerance=tol)
+    if kernel is not None:  # the same scene through another pair kernel
+        cap = sim.capacity["candidates"]
+        sim.model = replace(sim.model, table=replace(sim.model.table, pair=(kernel,)))
+        sim.state = sim.state.replace(
+            memory=(kernel.init_memory(sim.state.hist_ij.shape[1], jnp.float64),),
+            stats={**sim.state.stats, "need_refresh": jnp.zeros((), jnp.int32)})
+        sim.capacity = {"refresh": cap}
+    return sim
+
+
+def test_tolerance_zero_is_the_exact_backend():
+    """Every candidate evaluated every step, with the exact backend's fields: equal to the
+    float32 of the host boundary (manifold3d's parallel Booleans are not bitwise reproducible:
+    the same state evaluated twice differs by up to a few 1e-6 on tiny overlaps), and a run
+    stays with it."""
+    from jaxdem.engine.step import evaluate
+
+    with jax.enable_x64(True):
+        exact = _pile(0.0)
+        inc = _pile(0.0, IncrementalExact(KINDS, 0.0, workers=1))
+        assert isinstance(exact.model.table.pair[0], ExactPair)
+        ev = jax.jit(evaluate, static_argnums=3)
+        s1, r1 = ev(exact.model, exact.state, exact.nbrs, exact.caps)
+        s2, r2 = ev(inc.model, inc.state, inc.nbrs, inc.caps)
+        g1, g2 = r1["pp"].geo, r2["pp"].geo
+        np.testing.assert_array_equal(np.asarray(g1.live), np.asarray(g2.live))
+        assert int(np.asarray(g1.live).sum()) >= 4
+        for f in ("volume", "area", "normal", "point"):
+            a, b = np.asarray(getattr(g1, f)), np.asarray(getattr(g2, f))
+            np.testing.assert_allclose(b, a, rtol=1e-5, atol=1e-5 * np.abs(a).max())
+        f1, f2 = np.asarray(s1.force), np.asarray(s2.force)
+        np.testing.assert_allclose(f2, f1, atol=1e-5 * np.abs(f1).max())
+        out_e = exact.run(400, chunk=200, log=lambda *_: None)
+        out_i = inc.run(400, chunk=200, log=lambda *_: None)
+    assert np.all(out_i["refreshed"] == out_i["candidates"])  # every candidate, every step
+    np.testing.assert_array_equal(out_e["contacts_pp"], out_i["contacts_pp"])
+    dx = np.abs(np.asarray(exact.state.x) - np.asarray(inc.state.x)).max()
+    assert dx < 1e-9
+
+
+@pytest.mark.slow
+def test_the_expansion_keeps_a_collision_s_energy():
+    """Undamped, frictionless: total energy within 1e-3 with a tolerance of 0.05, evaluating
+    a fraction of the candidates; tolerance 0 (exact every step) for comparison."""
+    from jaxdem.scenes import scene
+
+    def drift(tol):
+        with jax.enable_x64(True):
+            sim = scene("collision", contact="exact", side=2, tolerance=tol, workers=1)
+            out = sim.run(3000, chunk=1000, log=lambda *_: None)
+        e = np.asarray(out["kinetic"]) + np.asarray(out["elastic"])
+        assert np.asarray(out["contacts_pp"]).sum() > 1000  # the grains met
+        return abs(e[-1] - e[0]) / e[0], np.sum(out["refreshed"]) / np.sum(out["candidates"])
+
+    d0, f0 = drift(0.0)
+    d, f = drift(0.05)
+    assert f0 == 1.0 and f < 0.3
+    assert d0 < 1e-3 and d < 1e-3
+
+
+def test_bench_tolerance_prints_one_row_per_tolerance(capsys):
+    """`jaxdem bench tolerance --json`: tolerance 0 evaluates every candidate and agrees with
+    exact; a positive one evaluates fewer and errs by little."""
+    import json
+
+    from jaxdem.cli import main
+
+    assert main(["bench", "tolerance", "--n", "27", "--side", "0.035", "--steps", "20",
+                 "--tols", "0", "0.1", "--energy-steps", "300", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert [r["tol"] for r in rows] == [0.0, 0.1]
+    for r in rows:
+        assert {"tol", "cundall", "refresh_fraction", "force_error", "force_error_p95",
+                "normal_error_deg", "energy_drift"} <= set(r)
+        assert r["cundall"] == pytest.approx(20 * 27 / r["seconds"]) and r["contacts"] > 10
+    zero, tol = rows
+    assert zero["refresh_fraction"] == 1.0 and zero["force_error"] < 1e-4
+    assert tol["refresh_fraction"] < 0.5 and tol["force_error"] < 0.02
