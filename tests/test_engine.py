@@ -1,5 +1,7 @@
 """The DEM engine on analytic spheres and free bodies: conservation laws, equilibrium, safety."""
 
+from pathlib import Path
+
 import jax
 import numpy as np
 import pytest
@@ -435,23 +437,28 @@ def test_triaxial_stress_path_isotropic_then_constant_axial_velocity():
 
 
 @pytest.mark.slow
-def test_cli_bench_cundall_prints_json_and_caches_the_packing(tmp_path, monkeypatch, capsys):
-    """`jaxdem bench cundall`: the packed state is made once (cached), the timed steps exclude
-    compilation, and the figures are consistent: cundall = steps x n / seconds."""
+def test_cli_bench_cundall_prints_json_and_caches_the_packing(capsys):
+    """`jaxdem bench cundall`: the packed state is made once (cached; shared with the other
+    users of this packing in the suite), the timed steps exclude compilation, and the figures
+    are consistent: cundall = steps x n / seconds."""
     import json
 
     from jaxdem.cli import main
+    from jaxdem.scenes.packed import packed_grains
 
-    monkeypatch.setenv("JAXDEM_CACHE", str(tmp_path))
+    stamps = []
     for backend in ("neural", "exact"):
-        assert main(["bench", "cundall", "--backend", backend, "--n", "60", "--steps", "3", "--json"]) == 0
+        assert main(["bench", "cundall", "--backend", backend, "--n", "60", "--side", "0.04",
+                     "--steps", "3", "--json"]) == 0
         m = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
         assert {"backend", "n", "vertices", "steps", "seconds", "cundall", "contacts_per_particle",
                 "compile_seconds"} <= set(m)
         assert m["backend"] == backend and m["n"] == 60 and m["steps"] == 3
         assert m["cundall"] == pytest.approx(3 * 60 / m["seconds"])
-        assert m["wall_contacts"] >= 55 and m["contacts_per_particle"] > 0.1  # settled on the floor
-    assert len(list(tmp_path.glob("packed_*.npz"))) == 1  # made once, shared by both backends
+        assert m["wall_contacts"] >= 20 and m["contacts_per_particle"] > 0.5  # settled on the floor
+        path = Path(packed_grains(n=60, side=0.04, log=lambda *_: None)["path"])
+        stamps.append((path, path.stat().st_mtime_ns))
+    assert stamps[0] == stamps[1]  # made once, read by the second backend
 
 
 @pytest.mark.slow

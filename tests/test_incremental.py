@@ -170,3 +170,19 @@ def test_bench_tolerance_prints_one_row_per_tolerance(capsys):
     zero, tol = rows
     assert zero["refresh_fraction"] == 1.0 and zero["force_error"] < 1e-4
     assert tol["refresh_fraction"] < 0.5 and tol["force_error"] < 0.02
+
+
+def test_the_exact_host_call_gets_the_candidates_and_no_meshes():
+    """The exact kernel compacts the candidate pairs for its host call (its `candidates`
+    buffer, sized by the runner), and the worker tasks name shapes, they do not carry them."""
+    from jaxdem.geometry.exact import _pair_chunks
+    from jaxdem.shapes import Shape
+
+    chunks, _ = _pair_chunks(SHAPE, SHAPE, np.zeros((300, 3)), np.tile([1.0, 0, 0, 0], (300, 1)),
+                             1.0, 2, 0.0)
+    assert len(chunks) > 1 and not any(isinstance(a, Shape) for c in chunks for a in c)
+    sim = _pile(0.0)
+    with jax.enable_x64(True):
+        out = sim.run(20, chunk=20, log=lambda *_: None)
+    assert np.all(out["need_candidates"] == out["candidates"]) and out["candidates"].max() > 4
+    assert sim.capacity["candidates"] < sim.nbrs.idx.shape[1]  # fewer rows than slots

@@ -99,11 +99,15 @@ def unit_fields(kinds: tuple, workers: int, rel: Array, q_rel: Array, kind: Arra
 
 
 def to_world(g: dict[str, Array], x_a: Array, q_a: Array, d_a: Array) -> dict[str, Array]:
-    """World-frame flag, volume, area, point and normal of unit-frame fields (A's frame)."""
+    """World-frame flag, volume, area, point, normal (and twist, if given) of unit-frame
+    fields (A's frame)."""
     rot_a = quat_to_matrix(q_a)
-    return {"flag": g["flag"], "volume": g["volume"] * d_a ** 3, "area": g["area"] * d_a ** 2,
-            "point": x_a + jnp.einsum("...ij,...j->...i", rot_a, g["point"]) * d_a[..., None],
-            "normal": jnp.einsum("...ij,...j->...i", rot_a, g["normal"])}
+    rotate = lambda v: jnp.einsum("...ij,...j->...i", rot_a, v)  # noqa: E731
+    out = {"flag": g["flag"], "volume": g["volume"] * d_a ** 3, "area": g["area"] * d_a ** 2,
+           "point": x_a + rotate(g["point"]) * d_a[..., None], "normal": rotate(g["normal"])}
+    if "twist" in g:
+        out["twist"] = rotate(g["twist"]) * (d_a ** 3)[..., None]
+    return out
 
 
 def pair_geometry(static, x_a: Array, q_a: Array, x_b: Array, q_b: Array, d_a: Array,

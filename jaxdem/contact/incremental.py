@@ -8,18 +8,21 @@ expansion with the exact derivatives the Boolean gives and a secant curvature,
 
 (dtheta: B's rotation about its own centroid; G is about A's centroid, hence the u0 x S term).
 h h^T is the rank-one Hessian dS/du that matches the change of S between the pair's last two
-evaluations (h = y / sqrt(y . s) with y the change of S and s the translation, where y . s > 0;
-else kept); area |S| and normal -S/|S| follow S, the point stays as evaluated. The law's force
-kn V A n = -kn V S is then the exact gradient of 1/2 kn V^2 of the expanded V in B's
-translation, so the motion between evaluations stays conservative. The error of V is second order in the pose change against the
-overlap depth, so a contact is evaluated again once the largest displacement of B's surface
-relative to A since the evaluation,
+evaluations (h = y / sqrt(y . s) with y the change of S and s the translation, where
+y . s >= |y||s| / 2; else kept). Force and moment are the exact gradient of 1/2 kn V^2 of the
+expanded V: area |S| and normal -S/|S| follow S, the line of action passes through
+u + S x G_c / |S|^2 and a twist couple carries the moment's part along S (as for the potential
+nets), so the motion between evaluations is conservative (docs/PHYSICS.md §3).
+
+The error of V is second order in the pose change against the overlap depth, so a contact is
+evaluated again once the largest displacement of B's surface relative to A since then,
 
     m = |du| + |dtheta| r_B,
 
 exceeds `tol` times its depth 2 V0 / A0 (exact for a shallow lens); a separated candidate
 once m reaches its gap (the meshes' distance at the evaluation, from manifold3d: before that it
-cannot touch); every slot when it becomes a candidate. With tol = 0 every candidate is evaluated every step (the exact backend).
+cannot touch); every slot when it becomes a candidate. With tol = 0 every candidate is
+evaluated every step and keeps the Boolean's fields (the exact backend).
 """
 
 from __future__ import annotations
@@ -74,7 +77,7 @@ def secant(mem: dict, fresh: dict, rel: Array) -> Array:
     (zero for a slot that is no contact)."""
     y, s = fresh["S"] - mem["S"], rel - mem["rel"]
     ys = jnp.sum(y * s, -1)
-    ok = mem["ok"] & mem["flag"] & fresh["flag"] & (ys > 1e-6 * jnp.linalg.norm(y, axis=-1) *
+    ok = mem["ok"] & mem["flag"] & fresh["flag"] & (ys > 0.5 * jnp.linalg.norm(y, axis=-1) *
                                                     jnp.linalg.norm(s, axis=-1))
     h = jnp.where(ok[:, None], y / jnp.sqrt(jnp.where(ok, ys, 1.0))[:, None], mem["h"])
     return jnp.where(fresh["flag"][:, None], h, 0.0)
@@ -104,16 +107,26 @@ def refreshed(mem: dict, fresh: dict, at: Array, live: Array, rel: Array, q_rel:
             "q": mem["q"].at[dst].set(q_rel[at], mode="drop")}
 
 
-def current(mem: dict, candidate: Array, now: Array, du: Array, dtheta: Array) -> dict[str, Array]:
-    """Unit-frame fields of every slot: as evaluated where evaluated `now`, elsewhere with the
-    volume expanded; a slot that is no candidate is no contact."""
+def current(mem: dict, candidate: Array, now: Array, du: Array, dtheta: Array,
+            gradient: bool) -> dict[str, Array]:
+    """Unit-frame fields of every slot: the volume as evaluated where evaluated `now`, else
+    expanded; a slot that is no candidate is no contact. `gradient`: area, normal, point and
+    twist from the expansion's gradient (S(du), G_c), so that force and moment are the exact
+    gradient of 1/2 kn V^2 (point on the line of action nearest B's centroid, twist the moment
+    the line cannot carry, as the potential nets give them); else the Boolean's fields as
+    evaluated (the exact backend's), no twist."""
     vol, s = expanded(mem, du, dtheta)
+    vol = jnp.where(now, mem["volume"], vol)
     area = jnp.linalg.norm(s, axis=-1)
     flag = candidate & mem["flag"] & (now | ((vol > 0) & (area > 0)))
-    keep = now[:, None] | (area[:, None] <= 0)
-    normal = jnp.where(keep, mem["normal"], -s / jnp.where(area > 0, area, 1.0)[:, None])
-    return {"flag": flag, "volume": jnp.where(flag, jnp.where(now, mem["volume"], vol), 0.0),
-            "area": jnp.where(now, mem["area"], area), "point": mem["point"], "normal": normal}
+    if not gradient:
+        return {"flag": flag, "volume": jnp.where(flag, vol, 0.0), "area": mem["area"],
+                "point": mem["point"], "normal": mem["normal"], "twist": jnp.zeros_like(s)}
+    a2 = jnp.where(area > 0, area ** 2, 1.0)[:, None]
+    gc = mem["G"] - jnp.cross(mem["rel"], mem["S"])
+    return {"flag": flag, "volume": jnp.where(flag, vol, 0.0), "area": area,
+            "normal": -s / jnp.sqrt(a2), "point": mem["rel"] + du + jnp.cross(s, gc) / a2,
+            "twist": jnp.sum(s * gc, -1, keepdims=True) * s / a2}
 
 
 def forget(mem: dict, candidate: Array) -> dict:

@@ -130,7 +130,7 @@ def _slot_rows(unit: dict[str, Array], b: PairBatch) -> Geometry:
     g = exact.to_world(unit, b.x_a, b.q_a, b.d_a)
     point = contact_point(g["point"], g["normal"], b.x_a, b.x_b, b.d_a, b.d_b)
     return geometry(jnp.arange(b.mask.shape[0]), g["flag"], g["volume"], g["area"], g["normal"],
-                    point)
+                    point, g.get("twist"))
 
 
 @kernel("exact")
@@ -179,6 +179,11 @@ class IncrementalExact:
     differentiable: bool = False
     label: str = ""
 
+    @property
+    def twists(self) -> bool:
+        """Rows carry the twist couple of the expansion's gradient (tol > 0)."""
+        return self.tol > 0
+
     def init_memory(self, slots: int, dtype) -> dict[str, Array]:
         return incremental.init_memory(slots, dtype)
 
@@ -194,7 +199,8 @@ class IncrementalExact:
         fresh = _exact_rows(self.kinds, self.workers, b, at, live, rel, q_rel,
                             self.search if self.tol > 0 else 0.0)
         mem = incremental.refreshed(mem, fresh, at, live, rel, q_rel)
-        unit = incremental.current(mem, b.mask, due, du, dtheta)
+        du, dtheta = incremental.pose_change(mem, rel, q_rel)  # zero where just evaluated
+        unit = incremental.current(mem, b.mask, due, du, dtheta, gradient=self.tol > 0)
         return _slot_rows(unit, b), {f"need_{name}": jnp.sum(due), "refreshed": jnp.sum(due)}, mem
 
 
