@@ -6,12 +6,10 @@ STAMP  := $(VENV)/.installed
 
 .PHONY: demo test test-fast bench nets paper clean
 
-# The suite runs on two pytest-xdist workers, a module per worker at a time (module fixtures are
-# built once), the longest modules first so that the two finish together.
-FIRST := tests/test_scenarios.py tests/test_notebooks.py tests/test_engine.py \
-         tests/test_potential.py tests/test_gradients.py tests/test_stability.py \
-         tests/test_pair_nets.py tests/test_nets.py tests/test_incremental.py
-TESTS := $(FIRST) $(filter-out $(FIRST),$(sort $(wildcard tests/test_*.py)))
+# The long-running test modules run in a second process: one pytest process that compiles
+# hundreds of XLA programs over 25 minutes once died in XLA's CPU compiler (segfault, 2026-12-14).
+HEAVY := tests/test_scenarios.py tests/test_gradients.py tests/test_ensemble.py tests/test_potential.py \
+         tests/test_incremental.py
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV) || python3 -m venv $(VENV)
@@ -29,11 +27,12 @@ demo: $(STAMP)
 	$(VENV)/bin/jaxdem run packing --backend neural --preset quick --out out/demo/packing
 
 test: $(STAMP)
-	$(PY) -m pytest -q -n 2 --dist loadfile --durations=20 $(TESTS)
+	$(PY) -m pytest -q --durations=15 tests $(foreach f,$(HEAVY),--ignore=$(f))
+	$(PY) -m pytest -q --durations=10 $(HEAVY)
 
 # The inner loop: every test but those marked slow, under 5 minutes on 2 cores; CI runs `make test`.
 test-fast: $(STAMP)
-	$(PY) -m pytest -q -n 2 --dist loadfile --durations=15 -m "not slow" $(TESTS)
+	$(PY) -m pytest -q --durations=15 -m "not slow" tests
 
 bench: $(STAMP)
 	$(PY) benchmarks/geometry.py --out docs/BENCHMARKS.md

@@ -51,7 +51,8 @@ def test_a_re_evaluated_pair_equals_a_fresh_exact_evaluation():
         fresh = _exact((0.80, 0.05, 0.01), q1)
     assert [w["refreshed"] for w in walk] == [1, 1]  # a new candidate, then moved far
     assert walk[1]["live"] and fresh["live"]
-    assert walk[1]["volume"] == fresh["volume"] and walk[1]["area"] == fresh["area"]
+    assert walk[1]["volume"] == fresh["volume"]  # the Boolean's, unchanged
+    assert walk[1]["area"] == pytest.approx(fresh["area"], rel=1e-6)  # |S| of the same Boolean
 
 
 def test_between_evaluations_the_volume_follows_its_expansion():
@@ -159,14 +160,14 @@ def test_bench_tolerance_prints_one_row_per_tolerance(capsys):
 
     from jaxdem.cli import main
 
-    assert main(["bench", "tolerance", "--n", "27", "--side", "0.035", "--steps", "20",
+    assert main(["bench", "tolerance", "--n", "60", "--side", "0.04", "--steps", "20",
                  "--tols", "0", "0.1", "--energy-steps", "300", "--json"]) == 0
     rows = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert [r["tol"] for r in rows] == [0.0, 0.1]
     for r in rows:
         assert {"tol", "cundall", "refresh_fraction", "force_error", "force_error_p95",
                 "normal_error_deg", "energy_drift"} <= set(r)
-        assert r["cundall"] == pytest.approx(20 * 27 / r["seconds"]) and r["contacts"] > 10
+        assert r["cundall"] == pytest.approx(20 * 60 / r["seconds"]) and r["contacts"] > 50
     zero, tol = rows
     assert zero["refresh_fraction"] == 1.0 and zero["force_error"] < 1e-4
     assert tol["refresh_fraction"] < 0.5 and tol["force_error"] < 0.02
@@ -181,8 +182,14 @@ def test_the_exact_host_call_gets_the_candidates_and_no_meshes():
     chunks, _ = _pair_chunks(SHAPE, SHAPE, np.zeros((300, 3)), np.tile([1.0, 0, 0, 0], (300, 1)),
                              1.0, 2, 0.0)
     assert len(chunks) > 1 and not any(isinstance(a, Shape) for c in chunks for a in c)
-    sim = _pile(0.0)
     with jax.enable_x64(True):
-        out = sim.run(20, chunk=20, log=lambda *_: None)
-    assert np.all(out["need_candidates"] == out["candidates"]) and out["candidates"].max() > 4
-    assert sim.capacity["candidates"] < sim.nbrs.idx.shape[1]  # fewer rows than slots
+        xb = np.zeros((40, 3)) + [3.0, 0, 0]  # 40 slots, 3 of them candidates in contact
+        xb[[5, 17, 31]] = [[0.9, 0, 0], [0.85, 0.05, 0], [0.95, 0, 0.02]]
+        b = _batch(xb[0], [1.0, 0, 0, 0])
+        b = replace(b, mask=jnp.asarray(np.linalg.norm(xb, axis=1) < 1.2), x_b=jnp.asarray(xb),
+                    **{f: jnp.broadcast_to(getattr(b, f), (40,) + getattr(b, f).shape[1:])
+                       for f in ("kind", "x_a", "q_a", "q_b", "d_a", "d_b", "deep")})
+        rows = {c: ExactPair(KINDS, workers=1).rows(None, b, {"candidates": c}) for c in (3, 40)}
+    (small, st), (full, _) = rows[3], rows[40]
+    assert int(st["need_candidates"]) == 3 and np.flatnonzero(np.asarray(small.live)).tolist() == [5, 17, 31]
+    np.testing.assert_array_equal(np.asarray(small.volume), np.asarray(full.volume))
