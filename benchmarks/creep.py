@@ -1,4 +1,4 @@
-"""Creep of a settled packing with each contact model (issue 6, part 2): the paper's Sec. 4.2
+"""Creep of a settled packing with each contact model: the paper's Sec. 4.2
 finds the neural contact forces fluctuating, with the COV of the mean contact force about 20
 times the exact code's. Here the cached settled packing of n sand grains (`scenes/packed.py`)
 runs with the paper's parameters (kn 1e14, kt 1e5, mu 0.3, c 0.7, dt 1e-5 s) under each model:

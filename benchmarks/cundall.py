@@ -134,7 +134,7 @@ def main() -> None:
 
 
 def render(rows: list[dict], prof: dict) -> str:
-    lines = [MARK_BEGIN, "## Cundall number: neural against exact (issue 4)", "",
+    lines = [MARK_BEGIN, "## Cundall number: neural against exact", "",
              f"`python benchmarks/cundall.py --out docs/BENCHMARKS.md` on {dt.date.today()} "
              f"({machine()}). A dense packing of 2400 sand grains (d_eq 0.01 m, paper parameters, "
              "dt 1e-5 s) in a 0.1 m box, made once by `jaxdem.scenes.packed` and cached; each row "

@@ -55,7 +55,7 @@ def time_dataset(kind: str, samples: int, workers: int) -> dict:
 
 
 def render(pairs: list[dict], data: list[dict], cmd: str) -> str:
-    lines = [MARK_BEGIN, "## Exact contact geometry (Stage 1)", "",
+    lines = [MARK_BEGIN, "## Exact contact geometry", "",
              f"Command: `{cmd}`  ", f"Machine: {cpu()}, {platform.machine()}, "
              f"Python {platform.python_version()}  ",
              f"Date: {dt.date.today().isoformat()}", "",

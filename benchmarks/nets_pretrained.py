@@ -58,7 +58,7 @@ def verdict(name: str, kind: str, acc: float, mae: float) -> str:
 
 
 def render(results: dict) -> str:
-    lines = [MARK_BEGIN, "## Shipped contact nets against the paper (Stage 2)", "",
+    lines = [MARK_BEGIN, "## Shipped contact nets against the paper", "",
              "Command: `python benchmarks/nets_pretrained.py --out docs/BENCHMARKS.md`  ",
              f"Machine: {machine()}  ", f"Date: {dt.date.today().isoformat()}", "",
              "Each shipped net evaluated by `jaxdem evaluate` on test sets made with seed 1001, which "

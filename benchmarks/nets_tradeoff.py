@@ -132,7 +132,7 @@ def plot(rows: list[dict], path: Path) -> Path:
 
 
 def render(rows: list[dict], rec: dict, meta: dict, png: str) -> str:
-    lines = [MARK_BEGIN, "## Contact-net speed vs accuracy (Stage 2)", "",
+    lines = [MARK_BEGIN, "## Contact-net speed vs accuracy", "",
              f"Command: `{meta['cmd']}`  ", f"Machine: {machine()}  ", f"Date: {meta['date']}", "",
              f"Sand pp regressor (the features of `jaxdem.nets.features`), trained alone on the "
              f"{meta['train_contacts']} contacts of the first {meta['train_samples']} samples of "

@@ -1,4 +1,4 @@
-"""Out-of-distribution contacts in a real run (issue 6, part 4).
+"""Out-of-distribution contacts in a real run.
 
 The quick packing (200 sand grains falling into a 6 cm box, `scenarios/packing.py`) runs with
 the shipped sand-fast nets. At a few instants the grain-grain candidates are audited against

@@ -1,4 +1,4 @@
-"""A friction sweep of the angle of repose in one compiled program (issue 6, part 3's worked
+"""A friction sweep of the angle of repose in one compiled program (a worked
 example): the quick column collapse (`scenarios/column_collapse.py`: 250 sand grains packed in a
 4 cm column, sand-fast nets) is packed once; then the gate is removed and `--members` copies
 collapse at once, one friction coefficient each (pairs and walls alike), by

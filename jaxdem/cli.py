@@ -196,94 +196,10 @@ def _add_run_parser(sub: "argparse._SubParsersAction") -> None:
                    help="override a preset field, e.g. --set duration=0.3 --set side=0.03 (JSON values)")
 
 
-def cmd_bench(args: argparse.Namespace) -> int:
-    from .bench import cundall, limit_threads
+def _bench(args: argparse.Namespace) -> int:
+    from .bench_cli import cmd_bench
 
-    limit_threads(args.threads)
-    if args.what == "gradients":
-        return _bench_gradients(args)
-    if args.what == "ensemble":
-        return _bench_ensemble(args)
-    if args.what == "energy":
-        return _bench_energy(args)
-    if args.what == "tolerance":
-        return _bench_tolerance(args)
-    if args.tol and args.backend != "exact":
-        raise ValueError("--tol applies to --backend exact (incremental exact geometry)")
-    if args.backend == "sphere":
-        raise ValueError("bench cundall measures sand grains: --backend neural or exact")
-    m = cundall(args.backend, n=args.n, vertices=args.vertices, steps=args.steps or 100,
-                threads=args.threads, nets=args.nets, d_eq=args.d_eq, side=args.side, dt=args.dt,
-                repeats=args.repeats, tolerance=args.tol)
-    return _report(args, m, lambda: (
-        f"{m['backend']}: {m['n']} grains x {m['steps']} steps in {m['seconds']:.2f} s "
-        f"(compile {m['compile_seconds']:.1f} s) on {m['threads']} threads: Cundall number "
-        f"{m['cundall']:.3g}; {m['contacts_per_particle']:.2f} contacts per particle"))
-
-
-def _report(args: argparse.Namespace, m: dict, line) -> int:
-    """Print a bench result as JSON (--json) or as the one line `line()` makes of it."""
-    print(json.dumps(m) if args.json else line())
-    return 0
-
-
-def _bench_ensemble(args: argparse.Namespace) -> int:
-    from .bench import ensemble
-
-    n = 60 if args.n == 2400 else args.n  # the default --n is the Cundall packing's
-    side = 0.04 if args.side == 0.1 else args.side
-    m = ensemble(members=args.members, n=n, steps=args.steps or 200, nets=args.nets or "sand-fast",
-                 side=side, threads=args.threads, fixed=args.fixed_neighbours)
-    return _report(args, m, lambda: (
-        f"{m['members']} members x {m['n']} grains x {m['steps']} steps: ensemble "
-        f"{m['ensemble_seconds']:.2f} s, one by one {m['sequential_seconds']:.2f} s: "
-        f"speedup {m['speedup']:.2f}"))
-
-
-def _bench_energy(args: argparse.Namespace) -> int:
-    from .bench import energy
-
-    m = energy(args.contact, steps=args.steps or 6000, nets=args.nets, dt=args.dt,
-               tolerance=args.tol)
-    return _report(args, m, lambda: (
-        f"{m['contact']}: {m['n']} grains, {m['steps']} steps, up to {m['max_contacts']} "
-        f"contacts at once: energy drift {m['energy_drift']:.2e} (largest deviation "
-        f"{m['max_deviation']:.2e}), {m['ms_per_step']:.2f} ms/step"))
-
-
-def _bench_tolerance(args: argparse.Namespace) -> int:
-    from .bench import tolerance
-
-    rows = tolerance(tuple(args.tols), n=args.n, vertices=args.vertices, steps=args.steps or 50,
-                     threads=args.threads, d_eq=args.d_eq, side=args.side, dt=args.dt,
-                     energy_steps=args.energy_steps)
-    if args.json:
-        print(json.dumps(rows))
-        return 0
-    print("| tol | Cundall | evaluated | force error | p95 | normal (deg) | energy drift |")
-    print("|---|---|---|---|---|---|---|")
-    for r in rows:
-        print(f"| {r['tol']:g} | {r['cundall']:.3g} | {r['refresh_fraction']:.4f} | "
-              f"{r['force_error']:.2e} | {r['force_error_p95']:.2e} | {r['normal_error_deg']:.3f} | "
-              f"{r.get('energy_drift', float('nan')):.2e} |")
-    return 0
-
-
-def _bench_gradients(args: argparse.Namespace) -> int:
-    from .diff import check_gradients, memory_per_step
-    from .nets import load_nets
-
-    if args.backend == "exact":
-        raise ValueError("the exact backend has no derivative: --backend neural or sphere")
-    nets = None if args.nets is None else load_nets(args.nets)
-    m = check_gradients(args.backend, steps=args.steps or 1000, nets=nets,
-                        log=(lambda *_: None) if args.json else print)
-    m["memory"] = memory_per_step(args.backend, nets=nets, log=lambda *_: None)
-    mem = m["memory"]["bytes_per_step"]
-    return _report(args, m, lambda: (
-        f"{m['backend']}, {m['steps']} steps: max relative error against finite differences "
-        f"{m['max_rel_error']:.2e}; reverse-mode memory per step {mem['checkpointed']:.0f} B "
-        f"checkpointed, {mem['plain']:.0f} B plain"))
+    return cmd_bench(args)
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -458,7 +374,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 
 COMMANDS = {"dataset": cmd_dataset, "train": cmd_train, "evaluate": cmd_evaluate, "run": cmd_run,
-            "bench": cmd_bench, "compare": cmd_compare}
+            "bench": _bench, "compare": cmd_compare}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

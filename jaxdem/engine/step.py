@@ -94,9 +94,9 @@ def _served(of: tuple[int, ...], g: int, key: Array) -> Array | bool:
 
 def pair_geometry(model: Model, state: State, idx: Array, caps: dict):
     """Geometry of the neighbour slots idx (2, P) from the pair kernels, normal from i to j:
-    (Geometry, i, j of each row, counts, the kernels' new memories). The object of a pair is its lower species (kinds are
-    a <= b), or the higher where the kind's nets were trained that way round; swapped rows flip
-    the normal and twist back."""
+    (Geometry, i, j of each row, counts, the kernels' new memories). The object of a pair is its
+    lower species (kinds are a <= b), or the higher where the kind's nets were trained that way
+    round; swapped rows flip the normal and twist back."""
     n, tb = model.n, model.table
     si, sj = idx[0], idx[1]
     valid = (si < n) & (sj < n)
