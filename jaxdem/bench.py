@@ -183,10 +183,7 @@ def tolerance(tols=(0.0, 0.01, 0.02, 0.05, 0.1, 0.2), n: int = 2400, vertices: i
                    "candidates_per_step": float(np.mean(run["candidates"])),
                    **force_errors(sim.rows["pp"], fresh["pp"])}
             if energy_steps:
-                with jax.enable_x64(True):
-                    col = scene("collision", contact="exact", side=2, tolerance=tol, workers=threads)
-                    e_out = col.run(energy_steps, chunk=1000, log=lambda *_: None)
-                e = np.asarray(e_out["kinetic"]) + np.asarray(e_out["elastic"])
-                row["energy_drift"] = float(abs(e[-1] - e[0]) / e[0])
+                row["energy_drift"] = energy("exact", side=2, steps=energy_steps,
+                                             tolerance=tol)["energy_drift"]
             out.append(row)
     return out
