@@ -462,27 +462,28 @@ def test_cli_bench_cundall_prints_json_and_caches_the_packing(capsys):
 
 
 @pytest.mark.slow
-def test_packed_large_grains_are_the_reference_packing_scaled(tmp_path, monkeypatch):
+def test_packed_large_grains_are_the_reference_packing_scaled():
     """Grains of d_eq 0.1 m (the vertex sweep's) get the 1 cm packing of a box scaled alike,
     scaled by 10: settled on the floor of their box, not launched (a 10 cm settling from
-    overlapping starts once flew off at 20 m/s), and the one cache entry serves both sizes."""
+    overlapping starts once flew off at 20 m/s), and the one cache entry serves both sizes.
+    The packing is the suite's shared 60 grains in a 4 cm box (made once, cached)."""
     from jaxdem.scenes.packed import packed_grains, packed_simulation, similar_kn
 
-    monkeypatch.setenv("JAXDEM_CACHE", str(tmp_path))
-    small = packed_grains(n=27, d_eq=0.01, side=0.035, log=lambda *_: None)
-    large = packed_grains(n=27, d_eq=0.1, side=0.35, log=lambda *_: None)
+    small = packed_grains(n=60, d_eq=0.01, side=0.04, log=lambda *_: None)
+    entries = set(Path(small["path"]).parent.glob("packed_*.npz"))
+    large = packed_grains(n=60, d_eq=0.1, side=0.4, log=lambda *_: None)
     np.testing.assert_array_equal(large["x"], 10 * small["x"])
     np.testing.assert_array_equal(large["q"], small["q"])
+    assert large["path"] == small["path"] and set(Path(small["path"]).parent.glob("packed_*.npz")) == entries
     x = large["x"]
-    assert large["side"] == 0.35 and np.all((x[:, :2] > 0) & (x[:, :2] < 0.35))
-    assert 0 < x[:, 2].min() < 0.1 and x[:, 2].max() < 0.3  # 9 a layer: three layers, on the floor
-    assert len(list(tmp_path.glob("packed_*.npz"))) == 1
+    assert large["side"] == 0.4 and np.all((x[:, :2] > 0) & (x[:, :2] < 0.4))
+    assert 0 < x[:, 2].min() < 0.1 and x[:, 2].max() < 0.5  # 16 a layer: four layers, on the floor
     # under the similar kn (1e12 at 10 cm) the scaled packing stays at rest at the paper's dt
     # 1e-4 s; at 1e14 its overlaps would launch the grains
-    sim = packed_simulation("neural", 27, 400, 1, dt=1e-4, d_eq=0.1, side=0.35)
+    sim = packed_simulation("neural", 60, 400, 1, dt=1e-4, d_eq=0.1, side=0.4)
     assert float(sim.model.kn) == pytest.approx(similar_kn(0.1)) == pytest.approx(1e12)
     out = sim.run(300, chunk=300, log=lambda *_: None)
-    assert out["max_speed"].max() < 0.2 and out["contacts_pp"][-1] > 13
+    assert out["max_speed"].max() < 0.2 and out["contacts_pp"][-1] > 30
 
 
 @pytest.mark.slow

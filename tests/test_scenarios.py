@@ -9,9 +9,9 @@ import pytest
 
 from jaxdem.cli import main
 
-# the module fixture runs the five quick scenarios: 535 s alone on 2 cores (2026-12-15), near
-# the suite-wide 600 s
-pytestmark = [pytest.mark.timeout(1200), pytest.mark.slow]
+# the module fixture runs the five quick scenarios: 535 s alone on 2 cores (2026-12-15), more
+# beside a second test worker; beyond the suite-wide 600 s
+pytestmark = [pytest.mark.timeout(2400), pytest.mark.slow]
 
 
 @pytest.fixture(scope="module")

@@ -82,10 +82,11 @@ class Simulation:
             full = {k: slots if k in pair else max(1, self.model.n * self.model.n_walls)
                     for k in self.model.buffers}
             given = dict(capacity or {})
-            need = self._evaluate(self.state, full)[0].stats if set(full) - set(given) else {}
+            # one evaluation (one compile): at full size where a buffer is to be sized from it
+            self.state, self.rows = self._evaluate(self.state, {**full, **given})
+            need = self.state.stats
             self.capacity = {k: int(given[k]) if k in given else
                              _bucket(int(1.15 * int(need[f"need_{k}"])) + 16) for k in full}
-            self.state, self.rows = self._evaluate(self.state)
         speed = float(np.max(np.linalg.norm(np.asarray(self.state.v), axis=1)))
         est = critical_dt(self.model, speed=speed)
         if dt > est:

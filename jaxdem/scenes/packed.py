@@ -13,21 +13,16 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-from pathlib import Path
 
 import numpy as np
 
+from ..cache import cache_dir
 from ..rotations import random_quaternions
 from ..shapes import sand
 from .registry import register_scene
 
 VERSION = 2
 REFERENCE_D = 0.01  # m: the grain size packings are made at (the paper's)
-
-
-def cache_dir() -> Path:
-    """$JAXDEM_CACHE, else ~/.cache/jaxdem."""
-    return Path(os.environ.get("JAXDEM_CACHE", Path.home() / ".cache" / "jaxdem"))
 
 
 def _box_scene(side: float, height: float, damping: float = 0.7):
