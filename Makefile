@@ -8,8 +8,10 @@ STAMP  := $(VENV)/.installed
 
 # `make test` runs the whole suite on two pytest-xdist workers, one per core, a test file at a time
 # (module fixtures are built once); the longest files are named first so that they start first.
-FIRST := tests/test_scenarios.py tests/test_notebooks.py tests/test_engine.py tests/test_gradients.py \
-         tests/test_potential.py tests/test_incremental.py tests/test_stability.py tests/test_nets.py
+FIRST := tests/test_scenarios.py tests/test_scenario_sweep.py tests/test_scenario_triaxial.py \
+         tests/test_notebooks.py tests/test_engine.py tests/test_gradients.py tests/test_potential.py \
+         tests/test_incremental.py tests/test_stability.py tests/test_nets.py
+TESTS := $(FIRST) $(filter-out $(FIRST),$(sort $(wildcard tests/test_*.py)))
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV) || python3 -m venv $(VENV)
@@ -27,7 +29,7 @@ demo: $(STAMP)
 	$(VENV)/bin/jaxdem run packing --backend neural --preset quick --out out/demo/packing
 
 test: $(STAMP)
-	$(PY) -m pytest -q -n 2 --dist loadfile --durations=30 $(FIRST) $(filter-out $(FIRST),$(sort $(wildcard tests/test_*.py)))
+	$(PY) -m pytest -q -n 2 --dist loadfile --durations=30 $(TESTS)
 
 # The inner loop: every test but those marked slow, under 5 minutes on 2 cores; CI runs `make test`.
 test-fast: $(STAMP)

@@ -21,3 +21,17 @@ def rebuilt():
         return out
 
     return make
+
+
+@pytest.fixture(scope="session")
+def quick_run():
+    """`jaxdem run SCENE --preset quick --out DIR ARGS...` -> (DIR, its metrics)."""
+    import json
+
+    from jaxdem.cli import main
+
+    def run(scene: str, out, *args: str):
+        assert main(["run", scene, "--preset", "quick", "--out", str(out), *args]) == 0
+        return out, json.loads((out / "metrics.json").read_text())
+
+    return run

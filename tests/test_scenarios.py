@@ -1,5 +1,7 @@
-"""The quick presets of the paper's experiments, end to end, with physically sensible results;
-their outputs read back with VTK's own XML reader; `jaxdem compare`; resume."""
+"""The quick packing and column collapse of the paper's experiments, end to end, with physically
+sensible results; their outputs read back with VTK's own XML reader; resume and extension.
+(The triaxial test and the vertex sweep have their own files, so that test workers run them
+side by side.)"""
 
 import json
 import xml.etree.ElementTree as ET
@@ -9,27 +11,27 @@ import pytest
 
 from jaxdem.cli import main
 
-# the module fixture runs the five quick scenarios: 535 s alone on 2 cores (2026-12-15), more
-# beside a second test worker; beyond the suite-wide 600 s
-pytestmark = [pytest.mark.timeout(2400), pytest.mark.slow]
+# the module fixture runs the quick packing and the collapse from it: beyond the suite-wide 600 s
+# beside a second test worker
+pytestmark = [pytest.mark.timeout(1800), pytest.mark.slow]
+
+
+# the packing is made in the column's box (the collapse preset's n, box and packing time), so
+# that the collapse starts from it (`--set packing=DIR`) instead of packing its column again
+COLUMN = ["--set", "n=250", "--set", "side=0.04", "--set", "width=0.1", "--set", "duration=0.6"]
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
+def runs(tmp_path_factory, quick_run):
     root = tmp_path_factory.mktemp("scenarios")
-    out = {}
-    for name, args in (("packing", []), ("column_collapse", []), ("triaxial", ["--density", "dense"]),
-                       ("triaxial_loose", ["--density", "loose"]),
-                       ("vertex_sweep", ["--backend", "both"])):
-        scene = "triaxial" if name.startswith("triaxial") else name
-        assert main(["run", scene, "--preset", "quick", "--out", str(root / name), *args]) == 0
-        out[name] = (root / name, json.loads((root / name / "metrics.json").read_text()))
-    return out
+    return {"packing": quick_run("packing", root / "packing", *COLUMN),
+            "column_collapse": quick_run("column_collapse", root / "column_collapse",
+                                         "--set", f"packing={root / 'packing'}")}
 
 
 def test_packing_settles_to_a_sensible_porosity(runs):
     d, m = runs["packing"]
-    # interior: no wall effect; the whole box (6 d_eq wide, 3-4 grains deep) is looser
+    # interior: no wall effect; the whole box (4 by 10 d_eq, 5-6 grains deep) is looser
     assert 0.35 <= m["porosity_interior"] <= 0.50 and m["porosity_interior"] < m["porosity"] < 0.55
     assert m["speed_mean_final"] < 0.02 and m["unbalanced_final"] < 0.2
     assert m["contacts_per_particle"] > 3
@@ -80,62 +82,9 @@ def test_column_collapse_gives_a_repose_angle(runs):
     assert 0.35 <= m["porosity_initial"] <= 0.55
 
 
-def test_triaxial_q_over_p_rises_then_levels_and_dense_dilates(runs):
-    dense, loose = runs["triaxial"][1], runs["triaxial_loose"][1]
-    for m in (dense, loose):
-        assert 0.5 < m["q_over_p_peak"] < 2.5 and m["q_over_p_final"] > 0.5
-        assert m["axial_strain_final"] == pytest.approx(0.3, abs=0.02)
-        assert m["lateral_stress_final"] == pytest.approx(1e5, rel=0.15)
-        # the contacts' Love-Weber average equals the frictionless walls' stresses
-        assert m["p_love_weber"] == pytest.approx(m["p_walls_final"], rel=0.03)
-        assert m["q_love_weber"] == pytest.approx(m["q_walls_final"], rel=0.05)
-    assert dense["porosity_isotropic"] < loose["porosity_isotropic"]
-    assert 0.3 < dense["porosity_isotropic"] < 0.4
-    # dense: a peak early (then softening) and dilation after it
-    assert dense["axial_strain_at_peak"] < 0.15
-    assert dense["q_over_p_final"] < 0.9 * dense["q_over_p_peak"]
-    assert dense["volumetric_strain_final"] < dense["volumetric_strain_at_peak"] - 0.02
-    assert dense["q_over_p_peak"] > loose["q_over_p_peak"]
-
-
-def test_vertex_sweep_reports_cundall_numbers_for_both_backends(runs):
-    """The sweep runs both backends at each vertex count and writes their figures. How the
-    Cundall numbers compare (exact falls with the vertex count, neural does not) is a speed
-    claim, measured by `jaxdem run vertex_sweep` (docs/BENCHMARKS.md), not asserted here."""
-    d, m = runs["vertex_sweep"]
-    assert m["vertices"] == [200, 1000] and m["n"] == 60
-    steps = {"neural": 50, "exact": 2}
-    assert [(r["backend"], r["vertices"]) for r in m["rows"]] == [
-        (b, v) for v in (200, 1000) for b in ("neural", "exact")]
-    for r in m["rows"]:
-        assert r["n"] == 60 and r["steps"] == steps[r["backend"]] and r["threads"] == 1
-        assert r["repeats"] == 5 and len(r["seconds_all"]) == 5
-        assert np.isfinite(r["cundall"]) and r["cundall"] > 0 and r["seconds"] > 0
-        assert r["cundall"] == pytest.approx(r["steps"] * r["n"] / r["seconds"])
-        assert np.isfinite(r["contacts_per_particle"]) and r["contacts_per_particle"] > 0
-    ex, nn = m["cundall"]["exact"], m["cundall"]["neural"]
-    v = [str(k) for k in m["vertices"]]
-    assert set(ex) == set(nn) == set(v)
-    for r in m["rows"]:
-        assert m["cundall"][r["backend"]][str(r["vertices"])] == r["cundall"]
-    for k in v:
-        assert m["ratio_neural_over_exact"][k] == pytest.approx(nn[k] / ex[k])
-    assert (d / "vertex_sweep.png").stat().st_size > 0
-
-
-def test_compare_writes_a_table_and_plots(runs, tmp_path):
-    a = runs["triaxial"][0]
-    b = runs["triaxial_loose"][0]
-    assert main(["compare", str(a), str(b), "--out", str(tmp_path)]) == 0
-    text = (tmp_path / "compare.md").read_text()
-    assert "q_over_p_peak" in text and (tmp_path / "compare.png").stat().st_size > 0
-    assert "| seed | 0 | 0 | 0 | – |" in text and "nan" not in text  # no relative change from 0
-    assert main(["compare", str(a), str(runs["packing"][0]), "--out", str(tmp_path)]) == 2
-
-
 def test_a_finished_run_resumes_without_rerunning(runs, capsys):
     d, m = runs["packing"]
-    assert main(["run", "packing", "--preset", "quick", "--out", str(d)]) == 0
+    assert main(["run", "packing", "--preset", "quick", "--out", str(d), *COLUMN]) == 0
     again = json.loads((d / "metrics.json").read_text())
     assert again["porosity"] == pytest.approx(m["porosity"], rel=1e-9)
     assert again["steps"] == m["steps"]
@@ -143,14 +92,16 @@ def test_a_finished_run_resumes_without_rerunning(runs, capsys):
 
 def test_a_finished_run_extends_its_last_stage(runs, capsys):
     d, m = runs["packing"]  # last: the run is longer afterwards
-    assert main(["run", "packing", "--preset", "quick", "--set", "duration=0.72", "--out", str(d)]) == 0
+    assert main(["run", "packing", "--preset", "quick", *COLUMN, "--set", "duration=0.62",
+                 "--out", str(d)]) == 0
     longer = json.loads((d / "metrics.json").read_text())
-    assert longer["steps"] == m["steps"] + 1000 and longer["duration"] == 0.72
+    assert longer["steps"] == m["steps"] + 1000 and longer["duration"] == 0.62
     times = _pvd_times(d)  # one frame per time, through the resume and the extension
-    assert times[-1] == pytest.approx(0.72) and np.all(np.diff(times) > 0)
+    assert times[-1] == pytest.approx(0.62) and np.all(np.diff(times) > 0)
     t = np.load(d / "series.npz")["t"]
-    assert t[-1] == pytest.approx(0.72) and np.all(np.diff(t) > 0)
-    assert main(["run", "packing", "--preset", "quick", "--set", "side=0.07", "--out", str(d)]) == 2
+    assert t[-1] == pytest.approx(0.62) and np.all(np.diff(t) > 0)
+    assert main(["run", "packing", "--preset", "quick", *COLUMN, "--set", "side=0.07",
+                 "--out", str(d)]) == 2
     assert "may grow" in capsys.readouterr().err
 
 
