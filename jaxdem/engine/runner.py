@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import time
 import warnings
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Sequence
 
 import jax
@@ -30,6 +30,20 @@ from .rigid import kinetic_energy
 from .scene import Scene, _wall_mu, build
 from .step import carry_history, evaluate, step
 from .timestep import critical_dt
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class _Slots:
+    """The neighbour list as an evaluation reads it (its pair slots only): jax-md's list carries
+    its update function, unequal between Simulations, which would make every one recompile."""
+
+    idx: jax.Array
+
+
+# one compiled evaluation per signature (Model structure, shapes, capacities), shared by every
+# Simulation of the process: a second Simulation of a scene is set up without compiling
+_evaluate_program = jax.jit(evaluate, static_argnums=3)
 
 
 class SimulationError(RuntimeError):
@@ -144,7 +158,8 @@ class Simulation:
         from .step import evaluate
 
         c = self.caps if capacity is None else tuple(sorted(capacity.items()))
-        return jax.jit(evaluate, static_argnums=3)(self.model, state, self.nbrs, c)
+        slots = None if self.nbrs is None else _Slots(self.nbrs.idx)
+        return _evaluate_program(self.model, state, slots, c)
 
     # ---- running ----------------------------------------------------------------------------
     def _chunk_fn(self, steps: int):
