@@ -63,7 +63,24 @@ def restore(sim, path) -> None:
         if sim.nbrs is not None:
             base = int(sim.allocate_neighbours(sim.state.x, 0).idx.shape[1])
             sim.nbrs = sim.allocate_neighbours(sim.state.x, meta["neighbour_capacity"] - base)
-        sim.rows = sim.stored_rows()
+        sim.rows = stored_rows(sim)
+
+
+def stored_rows(sim) -> dict:
+    """The contact rows of sim's current state with the springs it stores (its last
+    evaluation's), for a state that did not come out of a step (a restored one)."""
+    from .step import carry_history
+
+    _, rows = sim._evaluate(sim.state)
+    out = dict(rows)
+    if "pp" in rows:
+        hist = carry_history(sim.state, sim.nbrs.idx, sim.model.n).hist_f
+        r = rows["pp"]
+        out["pp"] = replace(r, ft=jnp.where(r.live[:, None], hist[r.geo.src], 0.0))
+    if "pb" in rows:
+        r = rows["pb"]
+        out["pb"] = replace(r, ft=jnp.where(r.live[:, None], sim.state.hist_w[r.i, r.j], 0.0))
+    return out
 
 
 def _checked(path: Path, name: str, old: jax.Array, new: np.ndarray) -> jax.Array:

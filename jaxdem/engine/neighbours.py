@@ -40,3 +40,13 @@ class Neighbours:
     def update(self, x: Array) -> "Neighbours":
         """The list at world positions x (rebuilt only where jax-md's skin test asks)."""
         return replace(self, list=self.list.update(x - self.origin))
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class Slots:
+    """The neighbour list as an evaluation reads it, its pair slots only: jax-md's list carries
+    its update function, unequal between Simulations, so a program taking the whole list would
+    be compiled again for every Simulation of the same scene."""
+
+    idx: Array  # (2, P) pair slots; padding slots hold the particle count

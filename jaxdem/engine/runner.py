@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import time
 import warnings
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from typing import Sequence
 
 import jax
@@ -25,20 +25,11 @@ import numpy as np
 
 from . import checkpoint
 from .model import Model, State
-from .neighbours import Neighbours
+from .neighbours import Neighbours, Slots
 from .rigid import kinetic_energy
 from .scene import Scene, _wall_mu, build
 from .step import carry_history, evaluate, step
 from .timestep import critical_dt
-
-
-@jax.tree_util.register_dataclass
-@dataclass(frozen=True)
-class _Slots:
-    """The neighbour list as an evaluation reads it (its pair slots only): jax-md's list carries
-    its update function, unequal between Simulations, which would make every one recompile."""
-
-    idx: jax.Array
 
 
 # one compiled evaluation per signature (Model structure, shapes, capacities), shared by every
@@ -158,7 +149,7 @@ class Simulation:
         from .step import evaluate
 
         c = self.caps if capacity is None else tuple(sorted(capacity.items()))
-        slots = None if self.nbrs is None else _Slots(self.nbrs.idx)
+        slots = None if self.nbrs is None else Slots(self.nbrs.idx)
         return _evaluate_program(self.model, state, slots, c)
 
     # ---- running ----------------------------------------------------------------------------
@@ -395,22 +386,6 @@ class Simulation:
     def restore(self, path) -> None:
         """Load a State saved by `save` from a Simulation of the same scene."""
         checkpoint.restore(self, path)
-
-    def stored_rows(self) -> dict:
-        """The contact rows of the current state with the springs it stores (its last
-        evaluation's), for a state that did not come out of a step (a restored one)."""
-        from .step import carry_history
-
-        _, rows = self._evaluate(self.state)
-        out = dict(rows)
-        if "pp" in rows:
-            hist = carry_history(self.state, self.nbrs.idx, self.model.n).hist_f
-            r = rows["pp"]
-            out["pp"] = replace(r, ft=jnp.where(r.live[:, None], hist[r.geo.src], 0.0))
-        if "pb" in rows:
-            r = rows["pb"]
-            out["pb"] = replace(r, ft=jnp.where(r.live[:, None], self.state.hist_w[r.i, r.j], 0.0))
-        return out
 
     def _check_final(self, state: State, steps: int) -> None:
         """Raise a SimulationError when a rollout's final state holds NaN/inf or a runaway
