@@ -137,7 +137,7 @@ def test_tolerance_zero_is_the_exact_backend():
 def test_the_expansion_keeps_a_collision_s_energy():
     """Undamped, frictionless: total energy within 1e-3 with a tolerance of 0.05, evaluating
     a fraction of the candidates (tolerance 0, a Boolean per candidate every step, keeps it to
-    1.3e-4 on this scene: `jaxdem bench energy --contact exact --side 2 --steps 3000`)."""
+    2.4e-4 on this scene, measured 2026-12-17: `jaxdem bench energy --contact exact --side 2 --steps 3000`)."""
     from jaxdem.scenes import scene
 
     with jax.enable_x64(True):
