@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .engine import effort
 from .scenes import scene
 
 
@@ -43,10 +44,11 @@ def check_gradients(backend: str = "sphere", steps: int = 1000, nets=None, seed:
 
         args = (model0.mu, model0.kn, jnp.zeros_like(state0.v))
         t0 = time.perf_counter()
-        grad = jax.jit(jax.grad(lambda *a: f(*a)[0], argnums=(0, 1, 2)))
+        fast = effort.options(7 * steps * sim.model.n)  # one reverse pass, six runs for the FD
+        grad = jax.jit(jax.grad(lambda *a: f(*a)[0], argnums=(0, 1, 2)), compiler_options=fast)
         g = grad(*args)
         seconds = time.perf_counter() - t0
-        fwd = jax.jit(f)
+        fwd = jax.jit(f, compiler_options=fast)
         value, over = fwd(*args)
         if bool(over):
             raise RuntimeError("the rollout outgrew its buffers: raise margin in Simulation.rollout")
@@ -110,8 +112,10 @@ def calibrate_friction(target_mu: float = 0.45, start_mu: float = 0.2, backend: 
             final = run(model0.set(mu=mu, wall_mu=mu), state0)
             return final.x[0, 0] - state0.x[0, 0]
 
-        measured = float(jax.jit(distance)(jnp.asarray(target_mu)))
-        residual = jax.jit(jax.value_and_grad(lambda mu: distance(mu) - measured))
+        fast = effort.options((iterations + 1) * steps * sim.model.n)
+        measured = float(jax.jit(distance, compiler_options=fast)(jnp.asarray(target_mu)))
+        residual = jax.jit(jax.value_and_grad(lambda mu: distance(mu) - measured),
+                           compiler_options=fast)
         mu, history = jnp.asarray(start_mu), []
         for it in range(iterations):
             r, dr = residual(mu)

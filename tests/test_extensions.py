@@ -146,10 +146,11 @@ def test_a_per_wall_friction_after_a_scalar_one_compiles_anew():
         sim.run(500, chunk=500, log=lambda *_: None)
         v0 = float(sim.state.v[0, 0])
         assert v0 == pytest.approx(0.05, rel=1e-6)  # frictionless floor: still sliding
+        before = sim.compile_seconds
         sim.set_material(wall_mu=[0.5, 0.0])
         sim.run(2000, chunk=500, log=lambda *_: None)
     assert float(sim.state.v[0, 0]) < 0.9 * v0
-    assert len(sim._chunks) == 2
+    assert sim.compile_seconds > before  # a new program, not the scalar friction's
 
 
 @walls.controller("oscillate")
@@ -178,3 +179,46 @@ def test_a_registered_wall_controller_moves_its_wall():
     bad.add_wall((0, 0, 0), (0, 0, 1), controller="wobble")
     with pytest.raises(ValueError, match="unknown wall controller.*wobble.*oscillate"):
         Simulation(bad, dt=dt)
+
+
+def test_a_second_simulation_of_a_scene_compiles_nothing_and_runs_alike():
+    """Simulations of equal scenes share the process's compiled programs (their neighbour
+    functions are one object), and the second runs exactly as the first."""
+    def run():
+        with jax.enable_x64(True):
+            sc = Scene(gravity=(0, 0, -9.81), kn=1e14, kt=3e9, mu=0.5, damping=0.0)
+            sc.add_spheres(D, [[0.0, 0, 0.6 * D], [0.3 * D, 0.1 * D, 1.7 * D]])
+            sc.add_wall((0, 0, 0), (0, 0, 1))
+            sim = Simulation(sc, dt=2e-6)
+            sim.run(600, chunk=300, log=lambda *_: None)
+            return sim
+
+    a, b = run(), run()
+    assert a.compile_seconds > 0 and b.compile_seconds == 0
+    assert b._nbr_fn is a._nbr_fn
+    np.testing.assert_array_equal(np.asarray(a.state.x), np.asarray(b.state.x))
+
+
+def test_a_short_run_compiled_fast_agrees_with_the_optimised_program():
+    """A run of few grain-steps is compiled for compile speed (`engine.effort`); the program
+    compiled ahead of time for execution gives the same trajectory to round-off."""
+    from jaxdem.engine import effort
+
+    def sim():
+        sc = Scene(gravity=(0, 0, -9.81), kn=1e14, kt=3e9, mu=0.5, damping=0.1)
+        sc.add_spheres(D, [[0.0, 0, 0.6 * D], [0.3 * D, 0.1 * D, 1.7 * D], [0, 0.9 * D, 0.8 * D]],
+                       velocities=[[0.05, 0, 0], [0, 0, 0], [0, -0.1, 0]])
+        sc.add_wall((0, 0, 0), (0, 0, 1))
+        return Simulation(sc, dt=2e-6)
+
+    steps = 1500
+    assert effort.options(steps * 3) == effort.FAST and effort.options(None) is None
+    with jax.enable_x64(True):
+        fast = sim()
+        fast.run(steps, chunk=steps, log=lambda *_: None)  # compiled fast
+        opt = sim()
+        assert opt.compile(steps) > 0  # ahead of time: a second, optimised program
+        opt.run(steps, chunk=steps, log=lambda *_: None)  # runs it
+    assert int(fast.state.step) == int(opt.state.step) == steps
+    np.testing.assert_allclose(np.asarray(fast.state.x), np.asarray(opt.state.x), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(np.asarray(fast.state.v), np.asarray(opt.state.v), rtol=1e-9, atol=1e-15)

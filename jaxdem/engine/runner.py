@@ -16,14 +16,16 @@ from __future__ import annotations
 
 import time
 import warnings
+from collections import OrderedDict
 from dataclasses import replace
+from functools import lru_cache
 from typing import Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import checkpoint
+from . import checkpoint, effort
 from .model import Model, State
 from .neighbours import Neighbours, Slots
 from .rigid import kinetic_energy
@@ -33,8 +35,13 @@ from .timestep import critical_dt
 
 
 # one compiled evaluation per signature (Model structure, shapes, capacities), shared by every
-# Simulation of the process: a second Simulation of a scene is set up without compiling
-_evaluate_program = jax.jit(evaluate, static_argnums=3)
+# Simulation of the process: a second Simulation of a scene is set up without compiling; it
+# runs once per set-up, so it is compiled for compile speed
+_evaluate_program = jax.jit(evaluate, static_argnums=3, compiler_options=effort.FAST)
+# compiled chunk runners of the process by signature (see Simulation._chunk_fn), least recently
+# used first: Simulations of equal scenes share them, as they share their neighbour functions
+_CHUNKS: OrderedDict = OrderedDict()
+_CHUNKS_KEPT = 16
 
 
 class SimulationError(RuntimeError):
@@ -98,14 +105,11 @@ class Simulation:
             warnings.warn(f"dt = {dt:g} s exceeds the estimated critical step {est:.3g} s "
                           f"(2 sqrt(m_eff/k) at the overlap of a {speed:.3g} m/s impact, at least "
                           "5 %): the run may blow up; reduce dt", stacklevel=2)
-        self._chunks: dict = {}
         self.compile_seconds = 0.0  # spent compiling chunk runners so far
 
     def _neighbours(self, extents=None):
         """jax-md neighbour function on a cell list over the domain box (particle extents plus
         a margin; positions are shifted by the box origin), and an allocated list."""
-        from jax_md import partition, space
-
         if self.model.pp_backend is None:
             return None, None
         x = np.asarray(self.state.x) if extents is None else extents
@@ -113,18 +117,18 @@ class Simulation:
         lo, hi = x.min(0), x.max(0)
         margin = 0.25 * (hi - lo) + 4 * cutoff
         self.domain = (lo - margin, hi + margin)
-        disp, _ = space.free()
-        # rebuilt only when a particle has moved half the skin; the check itself is O(N)
-        fn = partition.neighbor_list(disp, jnp.asarray(self.domain[1] - self.domain[0]), cutoff,
-                                     dr_threshold=self.skin, capacity_multiplier=1.5,
-                                     format=partition.NeighborListFormat.OrderedSparse)
+        box = tuple(float(s) for s in self.domain[1] - self.domain[0])
+        fn, self._cell_fn = _neighbour_fns(box, cutoff, self.skin, jnp.dtype(self.dtype).name)
         self._nbr_fn = fn
         return fn, self.allocate_neighbours(self.state.x, self.model.n)
 
     def allocate_neighbours(self, x, extra: int):
         """A neighbour list of positions x with at least `extra` spare pair slots."""
         origin = jnp.asarray(self.domain[0], self.dtype)
-        return Neighbours(_allocate(self._nbr_fn, x - origin, extra), origin)
+        nl = _allocate(self._nbr_fn, x - origin, extra)
+        if nl.cell_list_fn is not None:  # the first allocation's cell-list functions, shared
+            nl = replace(nl, cell_list_fn=self._cell_fn.setdefault("fn", nl.cell_list_fn))
+        return Neighbours(nl, origin)
 
     def reserve(self, candidates: int, contacts: int, walls: int, neighbour_slots: int = 0) -> None:
         """Size the contact buffers (rounded up to the runner's buckets) and give the neighbour
@@ -153,44 +157,32 @@ class Simulation:
         return _evaluate_program(self.model, state, slots, c)
 
     # ---- running ----------------------------------------------------------------------------
-    def _chunk_fn(self, steps: int):
-        """The compiled runner of `steps`-step chunks, cached on everything that shapes the
-        program: the step count, the capacities, and the structure, shapes and dtypes of the
-        Model, State and neighbour list (a per-wall friction after a scalar one is a new program)."""
+    def _chunk_fn(self, steps: int, work: float | None = None):
+        """The compiled runner of `steps`-step chunks, cached in the process on everything that
+        shapes the program: the step count, the capacities, and the structure, shapes and dtypes
+        of the Model, State and neighbour list (a per-wall friction after a scalar one is a new
+        program). Simulations of equal scenes (equal neighbour functions) share it. `work`: the
+        grain-steps the caller will run (None: unknown); a small run takes or compiles a
+        program compiled fast (`effort`), a large one an optimised program."""
         args = (self.model, self.state, self.nbrs)
         key = (steps, self.caps, jax.tree.structure(args),
                tuple((a.shape, str(a.dtype)) for a in jax.tree.leaves(args)))
-        if key not in self._chunks:
-            cap = self.caps
-
-            def run(model, state, nbrs):
-                if nbrs is not None:  # springs onto the slots of a reallocated list
-                    state = carry_history(state, nbrs.idx, model.n)
-                rows0 = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(
-                    lambda: evaluate(model, state, nbrs, cap)[1]))
-
-                def body(carry, _):
-                    s, nb, _ = carry
-                    s, nb, rows = step(model, s, nb, cap)
-                    ok = jnp.all(jnp.isfinite(s.x)) & jnp.all(jnp.isfinite(s.v))
-                    out = {"ok": ok, "kinetic": kinetic_energy(model.mass, s.v, s.pi, model.inertia),
-                           "potential": -jnp.sum(model.mass * (s.x @ model.gravity)),
-                           "elastic": s.stats["elastic"], "contacts_pp": s.stats["contacts_pp"],
-                           "contacts_pb": s.stats["contacts_pb"],
-                           "out_of_range": s.stats["out_of_range"], "unsure": s.stats["unsure"],
-                           "candidates": s.stats["candidates"], "refreshed": s.stats["refreshed"],
-                           **{k: v for k, v in s.stats.items() if k.startswith("need_")},
-                           "max_speed": jnp.max(jnp.linalg.norm(s.v, axis=-1))}
-                    return (s, nb, rows), out
-                return jax.lax.scan(body, (state, nbrs, rows0), None, length=steps)
-
-            t0 = time.perf_counter()
-            self._chunks[key] = jax.jit(run).lower(self.model, self.state, self.nbrs).compile()
-            self.compile_seconds += time.perf_counter() - t0
-        return self._chunks[key]
+        fast = effort.options(work) is not None
+        found = [k for k in ((key, False), (key, True)) if k in _CHUNKS and (fast or not k[1])]
+        if found:
+            _CHUNKS.move_to_end(found[0])
+            return _CHUNKS[found[0]]
+        t0 = time.perf_counter()
+        _CHUNKS[key, fast] = jax.jit(_chunk_runner(steps, self.caps)).lower(*args).compile(
+            compiler_options=effort.options(work))
+        self.compile_seconds += time.perf_counter() - t0
+        if len(_CHUNKS) > _CHUNKS_KEPT:
+            _CHUNKS.popitem(last=False)
+        return _CHUNKS[key, fast]
 
     def compile(self, chunk: int) -> float:
-        """Compile the runner for chunks of `chunk` steps now (ahead of time); returns seconds."""
+        """Compile the runner for chunks of `chunk` steps now (ahead of time, optimised for
+        execution); returns seconds."""
         before = self.compile_seconds
         with jax.enable_x64(self.dtype == jnp.float64):
             self._chunk_fn(chunk)
@@ -207,7 +199,8 @@ class Simulation:
         with jax.enable_x64(self.dtype == jnp.float64):
             while done < steps:
                 k = min(chunk, steps - done)
-                (state, nbrs, rows), out = self._chunk_fn(k)(self.model, self.state, self.nbrs)
+                (state, nbrs, rows), out = self._chunk_fn(k, steps * self.model.n)(
+                    self.model, self.state, self.nbrs)
                 need = {b: int(np.max(out[f"need_{b}"])) for b in self.capacity}
                 overflow = self.nbrs is not None and bool(nbrs.did_buffer_overflow)
                 if self._regrow(state, overflow, need, lambda: self._check(state, out), log,
@@ -251,7 +244,8 @@ class Simulation:
 
         check_differentiable(self.model)
         with jax.enable_x64(self.dtype == jnp.float64):
-            fwd = jax.jit(rollout, static_argnums=(3, 4, 5, 6))
+            fwd = jax.jit(rollout, static_argnums=(3, 4, 5, 6),
+                          compiler_options=effort.options(steps * self.model.n))
             for _ in range(20):
                 final, nbrs, need = fwd(self.model, self.state, self.nbrs, steps, self.caps, False,
                                         fixed)
@@ -419,6 +413,47 @@ class Simulation:
             f"against the estimated critical {critical_dt(self.model):.3g} s, a too stiff kn "
             f"({float(self.model.kn):g}), or overlapping initial positions")
 
+
+
+def _chunk_runner(steps: int, cap: tuple):
+    """run(model, state, nbrs) -> ((state, nbrs, rows), per-step series) of `steps` steps with
+    buffer capacities `cap`, for jit."""
+    def run(model, state, nbrs):
+        if nbrs is not None:  # springs onto the slots of a reallocated list
+            state = carry_history(state, nbrs.idx, model.n)
+        rows0 = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(
+            lambda: evaluate(model, state, nbrs, cap)[1]))
+
+        def body(carry, _):
+            s, nb, _ = carry
+            s, nb, rows = step(model, s, nb, cap)
+            ok = jnp.all(jnp.isfinite(s.x)) & jnp.all(jnp.isfinite(s.v))
+            out = {"ok": ok, "kinetic": kinetic_energy(model.mass, s.v, s.pi, model.inertia),
+                   "potential": -jnp.sum(model.mass * (s.x @ model.gravity)),
+                   "elastic": s.stats["elastic"], "contacts_pp": s.stats["contacts_pp"],
+                   "contacts_pb": s.stats["contacts_pb"],
+                   "out_of_range": s.stats["out_of_range"], "unsure": s.stats["unsure"],
+                   "candidates": s.stats["candidates"], "refreshed": s.stats["refreshed"],
+                   **{k: v for k, v in s.stats.items() if k.startswith("need_")},
+                   "max_speed": jnp.max(jnp.linalg.norm(s.v, axis=-1))}
+            return (s, nb, rows), out
+        return jax.lax.scan(body, (state, nbrs, rows0), None, length=steps)
+    return run
+
+
+@lru_cache(maxsize=32)
+def _neighbour_fns(box: tuple[float, ...], cutoff: float, skin: float, dtype: str):
+    """jax-md's neighbour-list functions on a cell list over a box of side lengths `box`, one
+    object per parameters, and a slot for the cell-list functions of its first allocation
+    (every allocation makes equal ones): lists of equal parameters then have equal static
+    parts, so the compiled programs that carry a list are shared. The list is rebuilt only when
+    a particle has moved half the skin (the check itself is O(N))."""
+    from jax_md import partition, space
+
+    disp, _ = space.free()
+    return (partition.neighbor_list(disp, jnp.asarray(box, dtype), cutoff, dr_threshold=skin,
+                                    capacity_multiplier=1.5,
+                                    format=partition.NeighborListFormat.OrderedSparse), {})
 
 
 def _bucket(n: int) -> int:
