@@ -47,13 +47,13 @@ def one(backend: str, fast: bool) -> dict:
     import jax
 
     from jaxdem.engine import effort
-    from jaxdem.engine.runner import _chunk_runner
+    from jaxdem.engine.programs import chunk_runner
 
     steps = SCENES[backend]
     with jax.enable_x64(True):
         sim = simulation(backend)
         args = (sim.model, sim.state, sim.nbrs)
-        low = jax.jit(_chunk_runner(steps, sim.caps)).lower(*args)
+        low = jax.jit(chunk_runner(steps, sim.caps)).lower(*args)
         t0 = time.perf_counter()
         run = low.compile(compiler_options=effort.FAST if fast else None)
         compile_s = time.perf_counter() - t0

@@ -14,34 +14,20 @@ is reallocated, an outgrown buffer is resized, and the chunk is run again.
 
 from __future__ import annotations
 
-import time
 import warnings
-from collections import OrderedDict
 from dataclasses import replace
-from functools import lru_cache
 from typing import Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import checkpoint, effort
+from . import checkpoint, effort, programs
 from .model import Model, State
 from .neighbours import Neighbours, Slots
-from .rigid import kinetic_energy
 from .scene import Scene, _wall_mu, build
-from .step import carry_history, evaluate, step
 from .timestep import critical_dt
 
-
-# one compiled evaluation per signature (Model structure, shapes, capacities), shared by every
-# Simulation of the process: a second Simulation of a scene is set up without compiling; it
-# runs once per set-up, so it is compiled for compile speed
-_evaluate_program = jax.jit(evaluate, static_argnums=3, compiler_options=effort.FAST)
-# compiled chunk runners of the process by signature (see Simulation._chunk_fn), least recently
-# used first: Simulations of equal scenes share them, as they share their neighbour functions
-_CHUNKS: OrderedDict = OrderedDict()
-_CHUNKS_KEPT = 16
 
 
 class SimulationError(RuntimeError):
@@ -118,7 +104,7 @@ class Simulation:
         margin = 0.25 * (hi - lo) + 4 * cutoff
         self.domain = (lo - margin, hi + margin)
         box = tuple(float(s) for s in self.domain[1] - self.domain[0])
-        fn, self._cell_fn = _neighbour_fns(box, cutoff, self.skin, jnp.dtype(self.dtype).name)
+        fn, self._cell_fn = programs.neighbour_fns(box, cutoff, self.skin, jnp.dtype(self.dtype).name)
         self._nbr_fn = fn
         return fn, self.allocate_neighbours(self.state.x, self.model.n)
 
@@ -150,35 +136,19 @@ class Simulation:
         return tuple(sorted((k, int(v)) for k, v in self.capacity.items()))
 
     def _evaluate(self, state: State, capacity: dict | None = None) -> tuple[State, dict]:
-        from .step import evaluate
-
         c = self.caps if capacity is None else tuple(sorted(capacity.items()))
         slots = None if self.nbrs is None else Slots(self.nbrs.idx)
-        return _evaluate_program(self.model, state, slots, c)
+        return programs.evaluate_program(self.model, state, slots, c)
 
     # ---- running ----------------------------------------------------------------------------
     def _chunk_fn(self, steps: int, work: float | None = None):
-        """The compiled runner of `steps`-step chunks, cached in the process on everything that
-        shapes the program: the step count, the capacities, and the structure, shapes and dtypes
-        of the Model, State and neighbour list (a per-wall friction after a scalar one is a new
-        program). Simulations of equal scenes (equal neighbour functions) share it. `work`: the
-        grain-steps the caller will run (None: unknown); a small run takes or compiles a
-        program compiled fast (`effort`), a large one an optimised program."""
-        args = (self.model, self.state, self.nbrs)
-        key = (steps, self.caps, jax.tree.structure(args),
-               tuple((a.shape, str(a.dtype)) for a in jax.tree.leaves(args)))
-        fast = effort.options(work) is not None
-        found = [k for k in ((key, False), (key, True)) if k in _CHUNKS and (fast or not k[1])]
-        if found:
-            _CHUNKS.move_to_end(found[0])
-            return _CHUNKS[found[0]]
-        t0 = time.perf_counter()
-        _CHUNKS[key, fast] = jax.jit(_chunk_runner(steps, self.caps)).lower(*args).compile(
-            compiler_options=effort.options(work))
-        self.compile_seconds += time.perf_counter() - t0
-        if len(_CHUNKS) > _CHUNKS_KEPT:
-            _CHUNKS.popitem(last=False)
-        return _CHUNKS[key, fast]
+        """The compiled runner of `steps`-step chunks for this Simulation's signature
+        (`programs.chunk_program`); `work`: the grain-steps the caller will run (None: unknown,
+        an optimised program)."""
+        run, seconds = programs.chunk_program(steps, self.caps, (self.model, self.state, self.nbrs),
+                                              work)
+        self.compile_seconds += seconds
+        return run
 
     def compile(self, chunk: int) -> float:
         """Compile the runner for chunks of `chunk` steps now (ahead of time, optimised for
@@ -413,47 +383,6 @@ class Simulation:
             f"against the estimated critical {critical_dt(self.model):.3g} s, a too stiff kn "
             f"({float(self.model.kn):g}), or overlapping initial positions")
 
-
-
-def _chunk_runner(steps: int, cap: tuple):
-    """run(model, state, nbrs) -> ((state, nbrs, rows), per-step series) of `steps` steps with
-    buffer capacities `cap`, for jit."""
-    def run(model, state, nbrs):
-        if nbrs is not None:  # springs onto the slots of a reallocated list
-            state = carry_history(state, nbrs.idx, model.n)
-        rows0 = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(
-            lambda: evaluate(model, state, nbrs, cap)[1]))
-
-        def body(carry, _):
-            s, nb, _ = carry
-            s, nb, rows = step(model, s, nb, cap)
-            ok = jnp.all(jnp.isfinite(s.x)) & jnp.all(jnp.isfinite(s.v))
-            out = {"ok": ok, "kinetic": kinetic_energy(model.mass, s.v, s.pi, model.inertia),
-                   "potential": -jnp.sum(model.mass * (s.x @ model.gravity)),
-                   "elastic": s.stats["elastic"], "contacts_pp": s.stats["contacts_pp"],
-                   "contacts_pb": s.stats["contacts_pb"],
-                   "out_of_range": s.stats["out_of_range"], "unsure": s.stats["unsure"],
-                   "candidates": s.stats["candidates"], "refreshed": s.stats["refreshed"],
-                   **{k: v for k, v in s.stats.items() if k.startswith("need_")},
-                   "max_speed": jnp.max(jnp.linalg.norm(s.v, axis=-1))}
-            return (s, nb, rows), out
-        return jax.lax.scan(body, (state, nbrs, rows0), None, length=steps)
-    return run
-
-
-@lru_cache(maxsize=32)
-def _neighbour_fns(box: tuple[float, ...], cutoff: float, skin: float, dtype: str):
-    """jax-md's neighbour-list functions on a cell list over a box of side lengths `box`, one
-    object per parameters, and a slot for the cell-list functions of its first allocation
-    (every allocation makes equal ones): lists of equal parameters then have equal static
-    parts, so the compiled programs that carry a list are shared. The list is rebuilt only when
-    a particle has moved half the skin (the check itself is O(N))."""
-    from jax_md import partition, space
-
-    disp, _ = space.free()
-    return (partition.neighbor_list(disp, jnp.asarray(box, dtype), cutoff, dr_threshold=skin,
-                                    capacity_multiplier=1.5,
-                                    format=partition.NeighborListFormat.OrderedSparse), {})
 
 
 def _bucket(n: int) -> int:
