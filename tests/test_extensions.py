@@ -183,7 +183,10 @@ def test_a_registered_wall_controller_moves_its_wall():
 
 def test_a_second_simulation_of_a_scene_compiles_nothing_and_runs_alike():
     """Simulations of equal scenes share the process's compiled programs (their neighbour
-    functions are one object), and the second runs exactly as the first."""
+    functions are one object); the one that borrowed its program runs exactly as one that
+    compiled its own with fresh neighbour functions."""
+    from jaxdem.engine import programs
+
     def run():
         with jax.enable_x64(True):
             sc = Scene(gravity=(0, 0, -9.81), kn=1e14, kt=3e9, mu=0.5, damping=0.0)
@@ -196,7 +199,13 @@ def test_a_second_simulation_of_a_scene_compiles_nothing_and_runs_alike():
     a, b = run(), run()
     assert a.compile_seconds > 0 and b.compile_seconds == 0
     assert b._nbr_fn is a._nbr_fn
-    np.testing.assert_array_equal(np.asarray(a.state.x), np.asarray(b.state.x))
+    programs._CHUNKS.clear()
+    programs.neighbour_fns.cache_clear()
+    own = run()  # its own neighbour functions and program
+    assert own.compile_seconds > 0 and own._nbr_fn is not a._nbr_fn
+    for s in (a, b):
+        np.testing.assert_array_equal(np.asarray(s.state.x), np.asarray(own.state.x))
+        np.testing.assert_array_equal(np.asarray(s.state.v), np.asarray(own.state.v))
 
 
 def test_a_short_run_compiled_fast_agrees_with_the_optimised_program():
