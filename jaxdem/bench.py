@@ -2,7 +2,8 @@
 on a dense packed state of sand grains in a box (paper parameters: d_eq 0.01 m, kn 1e14,
 kt 1e5, mu 0.3, c 0.7, dt 1e-5 s). The state is made once and cached (`scenes/packed.py`).
 `seconds` counts the timed steps only; compilation is reported separately. The scenes come from
-`jaxdem.scenes`: "packed" (cundall, ensemble) and "collision" (energy)."""
+`jaxdem.scenes`: "packed" (cundall, ensemble; with "collapse" and the triaxial specimen in
+shear the states of `state_scene`) and "collision" (energy)."""
 
 from __future__ import annotations
 
@@ -27,18 +28,18 @@ def limit_threads(threads: int | None) -> None:
 
 def cundall(backend: str, n: int = 2400, vertices: int = 400, steps: int = 100,
             threads: int | None = None, nets: str | None = None, d_eq: float = 0.01,
-            side: float = 0.1, dt: float = 1e-5, repeats: int = 1, tolerance: float = 0.0) -> dict:
+            side: float = 0.1, dt: float = 1e-5, repeats: int = 1, tolerance: float = 0.0,
+            state: str = "packed") -> dict:
     """Build, compile, then time `steps` steps in one chunk `repeats` times (the median counts:
-    a few timed steps on shared cores are noisy); returns the figures."""
+    a few timed steps on shared cores are noisy); returns the figures. `state`: the packing at
+    rest, its collapse or the triaxial specimen in shear (`state_scene`)."""
     import jax
     import numpy as np
 
-    from .scenes import scene
-
     t0 = time.perf_counter()
-    sim = scene("packed", backend=backend, n=n, vertices=vertices,
-                threads=threads or len(os.sched_getaffinity(0)), dt=dt, nets=nets, d_eq=d_eq,
-                side=side, tolerance=tolerance)
+    sim = state_scene(state, backend, tolerance, n=n, vertices=vertices, threads=threads, dt=dt,
+                      d_eq=d_eq, side=side, nets=nets)
+    n = sim.model.n
     build = time.perf_counter() - t0
     compile_s = sim.compile(steps)
     times = []
@@ -48,7 +49,8 @@ def cundall(backend: str, n: int = 2400, vertices: int = 400, steps: int = 100,
         jax.block_until_ready(sim.state.x)
         times.append(time.perf_counter() - t0)
     seconds = float(np.median(times))
-    return {"backend": backend, "nets": (nets or "sand") if backend == "neural" else None, "n": n, "vertices": vertices, "steps": steps,
+    return {"backend": backend, "nets": (nets or "sand") if backend == "neural" else None,
+            "state": state, "n": n, "vertices": vertices, "steps": steps,
             "threads": threads or len(os.sched_getaffinity(0)), "seconds": seconds,
             "repeats": repeats, "seconds_all": times,
             "cundall": steps * n / seconds, "compile_seconds": compile_s,
@@ -57,7 +59,8 @@ def cundall(backend: str, n: int = 2400, vertices: int = 400, steps: int = 100,
             "wall_contacts": float(np.mean(out["contacts_pb"])),
             "capacity": sim.capacity, "neighbour_slots": int(sim.nbrs.idx.shape[1]),
             "tolerance": tolerance,
-            "refresh_fraction": float(np.sum(out["refreshed"]) / max(1, np.sum(out["candidates"])))}
+            "refresh_fraction": float(np.sum(out["refreshed"]) / max(1, np.sum(out["candidates"]))),
+            "flagged_fraction": float(np.sum(out["flagged"]) / max(1, np.sum(out["candidates"])))}
 
 
 def ensemble(members: int = 16, n: int = 60, steps: int = 200, nets: str | None = "sand-fast",
@@ -144,46 +147,73 @@ def force_errors(rows, ref) -> dict:
             "contacts": int(lb.sum()), "missed": int((lb & ~la).sum()), "extra": int((la & ~lb).sum())}
 
 
-def tolerance(tols=(0.0, 0.01, 0.02, 0.05, 0.1, 0.2), n: int = 2400, vertices: int = 400,
-              steps: int = 50, threads: int | None = None, d_eq: float = 0.01, side: float = 0.1,
+STATES = {"packed": "packed", "collapse": "collapse", "triaxial": "triaxial_shear"}
+
+
+def state_scene(state: str, backend: str, tolerance: float = 0.0, n: int = 2400,
+                vertices: int = 400, threads: int | None = None, dt: float = 1e-5,
+                d_eq: float = 0.01, side: float = 0.1, nets: str | None = None):
+    """A Simulation of `backend` at one of the benchmarks' dense states: "packed" (the cached
+    packing at rest), "collapse" (that packing flowing out of its opened box,
+    `jaxdem.scenes.flow`) or "triaxial" (the paper-size dense specimen in shear,
+    `scenarios.triaxial.sheared`; n, vertices, d_eq and side are its own)."""
+    from .scenes import scene
+
+    if state not in STATES:
+        raise ValueError(f"unknown state {state!r}: use {', '.join(STATES)}")
+    threads = threads or len(os.sched_getaffinity(0))
+    if state == "triaxial":
+        import scenarios  # noqa: F401  (registers the specimen in shear)
+
+        return scene(STATES[state], backend=backend, tolerance=tolerance, threads=threads,
+                     nets=nets)
+    return scene(STATES[state], backend=backend, n=n, vertices=vertices, threads=threads, dt=dt,
+                 nets=nets, d_eq=d_eq, side=side, tolerance=tolerance)
+
+
+def tolerance(tols=(0.0, 0.01, 0.02, 0.05, 0.1, 0.2), state: str = "packed",
+              backend: str = "exact", n: int = 2400, vertices: int = 400, steps: int = 50,
+              threads: int | None = None, d_eq: float = 0.01, side: float = 0.1,
               dt: float = 1e-5, energy_steps: int = 3000) -> list[dict]:
-    """`jaxdem bench tolerance`: incremental exact geometry on the cached packing, one row per
-    tolerance: the Cundall number of `steps` steps after its first evaluation, the fraction
-    of candidate pairs evaluated per step, the contact forces of its last step against a
-    fresh exact evaluation of the same state (`force_errors`), and the energy drift of the
-    undamped collision of 8 grains over `energy_steps` (0: not run)."""
+    """`jaxdem bench tolerance`: incremental exact geometry (backend "exact", or "hybrid": the
+    nets' classifier detects) on a dense state (`state_scene`), one row per tolerance: the
+    Cundall number of `steps` steps after its first evaluation, the fraction of candidate
+    pairs evaluated per step (and, hybrid, let through by the classifier), the contact forces
+    of its last step against a fresh exact evaluation of the same state (`force_errors`), and
+    the energy drift of the undamped collision of 8 grains over `energy_steps` (0: not run)."""
     import jax
     import numpy as np
 
     from .engine.step import evaluate
-    from .scenes import scene
 
     threads = threads or len(os.sched_getaffinity(0))
     out = []
     with jax.enable_x64(True):
-        kw = dict(backend="exact", n=n, vertices=vertices, threads=threads, dt=dt, d_eq=d_eq,
-                  side=side)
-        ref = scene("packed", **kw)
+        kw = dict(n=n, vertices=vertices, threads=threads, dt=dt, d_eq=d_eq, side=side)
+        ref = state_scene(state, "exact", **kw)
         ev = jax.jit(evaluate, static_argnums=3)
         for tol in tols:
-            sim = scene("packed", tolerance=tol, **kw)
+            sim = state_scene(state, backend, tolerance=tol, **kw)
             compile_s = sim.compile(steps)
             t0 = time.perf_counter()
             run = sim.run(steps, chunk=steps, log=lambda *_: None)
             jax.block_until_ready(sim.state.x)
             seconds = time.perf_counter() - t0
-            state = sim.state.replace(memory=ref.state.memory, stats=ref.state.stats)
+            state_now = sim.state.replace(memory=ref.state.memory, stats=ref.state.stats)
             slots = int(sim.nbrs.idx.shape[1])
             caps = tuple(sorted({**ref.capacity, "candidates": slots}.items()))
-            _, fresh = ev(ref.model, state, sim.nbrs, caps)
-            row = {"tol": float(tol), "n": n, "steps": steps, "threads": threads,
-                   "seconds": seconds, "cundall": steps * n / seconds,
-                   "compile_seconds": compile_s,
-                   "refresh_fraction": float(np.sum(run["refreshed"]) / max(1, np.sum(run["candidates"]))),
+            _, fresh = ev(ref.model, state_now, sim.nbrs, caps)
+            cand = max(1, np.sum(run["candidates"]))
+            row = {"state": state, "backend": backend, "tol": float(tol), "n": sim.model.n,
+                   "steps": steps, "threads": threads, "seconds": seconds,
+                   "cundall": steps * sim.model.n / seconds, "compile_seconds": compile_s,
+                   "refresh_fraction": float(np.sum(run["refreshed"]) / cand),
+                   "flagged_fraction": float(np.sum(run["flagged"]) / cand),
                    "candidates_per_step": float(np.mean(run["candidates"])),
+                   "max_speed": float(np.max(run["max_speed"])),
                    **force_errors(sim.rows["pp"], fresh["pp"])}
             if energy_steps:
-                row["energy_drift"] = energy("exact", side=2, steps=energy_steps,
+                row["energy_drift"] = energy(backend, side=2, steps=energy_steps,
                                              tolerance=tol)["energy_drift"]
             out.append(row)
     return out

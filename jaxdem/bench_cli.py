@@ -11,6 +11,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
     from .bench import cundall, limit_threads
 
     limit_threads(args.threads)
+    if args.backend is None:
+        args.backend = "exact" if args.what == "tolerance" else "neural"
     if args.what == "gradients":
         return _bench_gradients(args)
     if args.what == "ensemble":
@@ -19,13 +21,13 @@ def cmd_bench(args: argparse.Namespace) -> int:
         return _bench_energy(args)
     if args.what == "tolerance":
         return _bench_tolerance(args)
-    if args.tol and args.backend != "exact":
-        raise ValueError("--tol applies to --backend exact (incremental exact geometry)")
+    if args.tol and args.backend not in ("exact", "hybrid"):
+        raise ValueError("--tol applies to --backend exact or hybrid (incremental exact geometry)")
     if args.backend == "sphere":
-        raise ValueError("bench cundall measures sand grains: --backend neural or exact")
+        raise ValueError("bench cundall measures sand grains: --backend neural, exact or hybrid")
     m = cundall(args.backend, n=args.n, vertices=args.vertices, steps=args.steps or 100,
                 threads=args.threads, nets=args.nets, d_eq=args.d_eq, side=args.side, dt=args.dt,
-                repeats=args.repeats, tolerance=args.tol)
+                repeats=args.repeats, tolerance=args.tol, state=args.state)
     return _report(args, m, lambda: (
         f"{m['backend']}: {m['n']} grains x {m['steps']} steps in {m['seconds']:.2f} s "
         f"(compile {m['compile_seconds']:.1f} s) on {m['threads']} threads: Cundall number "
@@ -65,17 +67,22 @@ def _bench_energy(args: argparse.Namespace) -> int:
 def _bench_tolerance(args: argparse.Namespace) -> int:
     from .bench import tolerance
 
-    rows = tolerance(tuple(args.tols), n=args.n, vertices=args.vertices, steps=args.steps or 50,
-                     threads=args.threads, d_eq=args.d_eq, side=args.side, dt=args.dt,
-                     energy_steps=args.energy_steps)
+    if args.backend not in ("exact", "hybrid"):
+        raise ValueError("bench tolerance measures incremental exact geometry: --backend exact "
+                         "or hybrid")
+    rows = tolerance(tuple(args.tols), state=args.state, backend=args.backend, n=args.n,
+                     vertices=args.vertices, steps=args.steps or 50, threads=args.threads,
+                     d_eq=args.d_eq, side=args.side, dt=args.dt, energy_steps=args.energy_steps)
     if args.json:
         print(json.dumps(rows))
         return 0
-    print("| tol | Cundall | evaluated | force error | p95 | normal (deg) | energy drift |")
-    print("|---|---|---|---|---|---|---|")
+    print("| tol | Cundall | evaluated | flagged | force error | p95 | normal (deg) | missed | "
+          "energy drift |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['tol']:g} | {r['cundall']:.3g} | {r['refresh_fraction']:.4f} | "
-              f"{r['force_error']:.2e} | {r['force_error_p95']:.2e} | {r['normal_error_deg']:.3f} | "
+              f"{r['flagged_fraction']:.3f} | {r['force_error']:.2e} | {r['force_error_p95']:.2e} | "
+              f"{r['normal_error_deg']:.3f} | {r['missed']} | "
               f"{r.get('energy_drift', float('nan')):.2e} |")
     return 0
 

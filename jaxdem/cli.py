@@ -126,12 +126,17 @@ def build_parser() -> argparse.ArgumentParser:
                         "ensemble: a vmapped friction ensemble against its members one by one "
                         "(speedup); energy: total energy of an undamped, frictionless "
                         "many-grain collision (energy_drift); tolerance: incremental exact "
-                        "geometry per tolerance on the packing (Cundall number, fraction "
+                        "geometry per tolerance on a dense state (Cundall number, fraction "
                         "evaluated, force errors against exact)")
-    b.add_argument("--contact", choices=["regressor", "potential", "exact"], default="regressor",
+    b.add_argument("--contact", choices=["regressor", "potential", "exact", "hybrid"],
+                   default="regressor",
                    help="energy: the pp model (default nets sand-fast or sand-potential)")
+    b.add_argument("--state", choices=["packed", "collapse", "triaxial"], default="packed",
+                   help="cundall, tolerance: the packing at rest, its collapse 0.1 s after its "
+                        "x+ wall opened, or the paper-size dense triaxial specimen at 3 %% axial "
+                        "strain (each made once with the sand-fast nets and cached)")
     b.add_argument("--tol", type=float, default=0.0,
-                   help="exact backend (cundall, energy): evaluate a pair again only once it "
+                   help="exact and hybrid backends (cundall, energy): evaluate a pair again only once it "
                         "has moved tol x its overlap depth since its last evaluation (0: every "
                         "step; 0.05 keeps force errors under 1 %% on a dense packing)")
     b.add_argument("--tols", type=float, nargs="+", default=[0.0, 0.01, 0.02, 0.05, 0.1, 0.2],
@@ -139,8 +144,10 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--energy-steps", type=int, default=3000,
                    help="tolerance: steps of the undamped 8-grain collision whose energy drift "
                         "each row reports (0: none)")
-    b.add_argument("--backend", choices=["neural", "exact", "sphere"], default="neural",
-                   help="sphere: gradients only")
+    b.add_argument("--backend", choices=["neural", "exact", "hybrid", "sphere"], default=None,
+                   help="default neural (tolerance: exact); hybrid: the nets' classifier "
+                        "detects, exact geometry resolves (cundall, tolerance); sphere: "
+                        "gradients only")
     b.add_argument("--n", type=_positive("--n"), default=2400)
     b.add_argument("--vertices", type=_positive("--vertices"), default=400)
     b.add_argument("--steps", type=_positive("--steps"), default=None,

@@ -12,12 +12,14 @@ reported beside them at the end)."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import jax
 import numpy as np
 
 from jaxdem import analysis
+from jaxdem.scenes import register_scene
 from jaxdem.shapes import sand
 
 from .common import KT, RHO, Recorder, config, contact_summary, lattice, plot_series, presize, \
@@ -34,7 +36,9 @@ DENSITY = {"dense": 0.0, "loose": 0.5}  # friction during the isotropic compacti
 D_EQ, STRESS, MU, TOP = 0.01, 1e5, 0.3, 5
 
 
-def build(cfg: dict, backend: str, nets=None):
+def build(cfg: dict, backend: str, nets=None, **kw):
+    """The specimen's Simulation on its lattice; `kw`: more Simulation options (tolerance,
+    workers)."""
     from jaxdem.engine import Scene, Simulation
 
     shape = sand(400)
@@ -47,7 +51,8 @@ def build(cfg: dict, backend: str, nets=None):
     scene.add_box((0, 0, 0), (side, side, spacing * np.ceil(cfg["n"] / k ** 2)),
                   top=True, servo_stress=STRESS, servo_gain=cfg["gain"])
     scene.add_particles(shape, D_EQ, x, random_orientations(cfg["n"], rng))
-    sim = Simulation(scene, dt=cfg["dt"], backend=backend, nets=scenario_nets(cfg, backend, nets))
+    sim = Simulation(scene, dt=cfg["dt"], backend=backend, nets=scenario_nets(cfg, backend, nets),
+                     **kw)
     presize(sim)
     return sim, [shape]
 
@@ -139,6 +144,30 @@ def run(backend: str = "neural", preset: str = "quick", out: str | Path = "out/t
     write_metrics(out, metrics)
     return metrics
 
+
+def sheared(backend: str, tolerance: float = 0.0, threads: int = 2, nets=None,
+            density: str = "dense", strain: float = 0.03, log=print):
+    """A Simulation of `backend` at the paper-size specimen in shear: compacted and sheared
+    to `strain` at 0.05 m/s with the sand-fast nets once (about 15 minutes on 2 cores; the run
+    resumes if interrupted), cached, and restored with the shear stage's friction and top-wall
+    motion, so that backends are compared on one sheared state. `nets`: a neural backend's."""
+    from jaxdem.cache import cache_dir
+
+    out = cache_dir() / f"triaxial_{density}_{strain:g}"
+    if not (out / "metrics.json").exists():
+        log(f"making the sheared specimen in {out}")
+        run("neural", "paper", out, nets="sand-fast", density=density, log=log, speed=0.05,
+            strain=strain, vtk_every=0)
+    cfg = json.loads((out / "progress.json").read_text())["config"]
+    with jax.enable_x64(True):
+        sim, _ = build(cfg, backend, nets, tolerance=tolerance, workers=threads)
+        sim.restore(out / "checkpoint")
+        sim.set_material(mu=MU)
+        sim.set_wall(TOP, velocity=(0.0, 0.0, -cfg["speed"]))
+    return sim
+
+
+register_scene("triaxial_shear", sheared)
 
 register(Scenario(
     "triaxial", "a specimen compacted to 100 kPa, then sheared to 30 % axial strain (paper Sec. 4.3)",

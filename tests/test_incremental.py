@@ -189,3 +189,21 @@ def test_the_exact_host_call_gets_the_candidates_and_no_meshes():
     (small, st), (full, _) = rows[3], rows[40]
     assert int(st["need_candidates"]) == 3 and np.flatnonzero(np.asarray(small.live)).tolist() == [5, 17, 31]
     np.testing.assert_array_equal(np.asarray(small.volume), np.asarray(full.volume))
+
+
+@pytest.mark.slow
+def test_bench_tolerance_on_the_collapse_with_the_hybrid(capsys):
+    """`jaxdem bench tolerance --state collapse --backend hybrid`: the packing flowing out of its
+    opened box (made once with the nets and cached), the classifier letting through a part of
+    the candidates, the exact kernel resolving them with small force errors."""
+    import json
+
+    from jaxdem.cli import main
+
+    assert main(["bench", "tolerance", "--state", "collapse", "--backend", "hybrid", "--n", "60",
+                 "--side", "0.04", "--steps", "10", "--tols", "0.05", "--energy-steps", "0",
+                 "--json"]) == 0
+    (r,) = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert r["state"] == "collapse" and r["backend"] == "hybrid" and r["max_speed"] > 0.05
+    assert r["flagged_fraction"] < 0.9 and r["refresh_fraction"] <= r["flagged_fraction"]
+    assert r["contacts"] > 30 and r["force_error"] < 0.05

@@ -10,6 +10,10 @@ contributes its clipped part alone and the whole is a sum (no polygon assembly):
 A triangle with one corner on the far side of the plane is the full triangle minus that corner's
 small triangle; with two, it is the remaining corner's small triangle. Differentiable in the pose
 (the clipped corners move with the plane), jit- and vmap-able; matches manifold3d's trim_by_plane.
+
+Only triangles with a corner in the half-space contribute, a few dozen of a mesh's hundreds in a
+shallow contact, so `faces` may cap how many are clipped: the hit triangles are compacted into
+that many rows (the count is returned; the caller grows the cap when it exceeds it).
 """
 
 from __future__ import annotations
@@ -28,11 +32,20 @@ def _tri_integrals(a: Array, b: Array, c: Array, o: Array) -> tuple[Array, Array
     return vol, av, jnp.cross((a + b + c) / 3.0, av)
 
 
-def clip_mesh(verts: Array, faces: np.ndarray, normal: Array, dist: Array) -> dict[str, Array]:
+def clip_mesh(verts: Array, faces: np.ndarray, normal: Array, dist: Array,
+              cap: int | None = None) -> dict[str, Array]:
     """Overlap fields of the half-space {y . normal >= dist} with the mesh (unit frame):
-    flag, volume, area, point (line of action); normal is `normal` (particle -> wall)."""
+    flag, volume, area, point (line of action), and `hit`, the number of triangles with a
+    corner in the half-space; normal is `normal` (particle -> wall). `cap`: clip only the first
+    `cap` hit triangles (exact while hit <= cap); None: all."""
     s = verts @ normal - dist  # (V,) signed distances; inside the wall where >= 0
-    p, sf = verts[faces], s[faces]  # (F, 3, 3), (F, 3)
+    sf = s[faces]  # (F, 3)
+    touched = jnp.max(sf, -1) >= 0
+    if cap is not None and cap < faces.shape[0]:
+        (sel,) = jnp.nonzero(touched, size=cap, fill_value=0)
+        live = jnp.arange(cap) < jnp.sum(touched)  # padding rows: face 0 again, all outside
+        faces, sf = jnp.asarray(faces)[sel], jnp.where(live[:, None], sf[sel], -1.0)
+    p = verts[faces]  # (F, 3, 3)
     o = dist * normal
     inside = sf >= 0
     m = jnp.sum(inside, -1)
@@ -62,4 +75,4 @@ def clip_mesh(verts: Array, faces: np.ndarray, normal: Array, dist: Array) -> di
     point = jnp.cross(S, G) / jnp.where(area2 > 0, area2, 1.0)
     flag = volume > 0
     return {"flag": flag, "volume": jnp.where(flag, volume, 0.0), "area": jnp.where(flag, area, 0.0),
-            "point": jnp.where(flag, point, 0.0)}
+            "point": jnp.where(flag, point, 0.0), "hit": jnp.sum(touched)}

@@ -119,13 +119,16 @@ def pair_geometry(static, x_a: Array, q_a: Array, x_b: Array, q_b: Array, d_a: A
     return to_world(unit_fields(kinds, workers, rel, q_rel, kind, candidate), x_a, q_a, d_a)
 
 
-def plane_rows(shape: Shape, x: Array, q: Array, d: Array, wall_x: Array,
-               wall_n: Array) -> dict[str, Array]:
-    """Exact fields of particle-wall rows (flat (M,) arrays, one shape) by mesh clipping."""
+def plane_rows(shape: Shape, x: Array, q: Array, d: Array, wall_x: Array, wall_n: Array,
+               faces: int | None = None) -> dict[str, Array]:
+    """Exact fields of particle-wall rows (flat (M,) arrays, one shape) by mesh clipping, and
+    `hit`, each row's number of triangles in the wall; `faces`: how many of them are clipped
+    (exact while hit <= faces; None: all)."""
     rot = quat_to_matrix(q)
     n_body = -jnp.einsum("...ji,...j->...i", rot, wall_n)
     dist = jnp.sum((x - wall_x) * wall_n, -1) / d
     verts = jnp.asarray(shape.vertices, x.dtype)
-    g = jax.vmap(lambda nb, di: clip_mesh(verts, shape.faces, nb, di))(n_body, dist)
+    g = jax.vmap(lambda nb, di: clip_mesh(verts, shape.faces, nb, di, faces))(n_body, dist)
     return {"flag": g["flag"], "volume": g["volume"] * d ** 3, "area": g["area"] * d ** 2,
-            "point": x + jnp.einsum("...ij,...j->...i", rot, g["point"]) * d[..., None]}
+            "point": x + jnp.einsum("...ij,...j->...i", rot, g["point"]) * d[..., None],
+            "hit": g["hit"]}

@@ -19,7 +19,7 @@ False) that its rows carry a twist couple.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Callable
 
 import jax
@@ -204,6 +204,41 @@ class IncrementalExact:
         return _slot_rows(unit, b), {f"need_{name}": jnp.sum(due), "refreshed": jnp.sum(due)}, mem
 
 
+@kernel("hybrid")
+@dataclass(frozen=True)
+class HybridPair:
+    """Neural detection, exact resolution: the classifier, on the compacted candidates, sends
+    the pairs it gives a contact probability of at least `threshold` to the incremental exact
+    kernel `secondary`, with every pair whose inner spheres overlap and every pair that was a
+    contact at its last exact evaluation (so a contact ends when its Boolean says so, not when
+    the classifier loses it); the others are no contact, and the exact memory forgets them. The
+    cheap classifier spares the Booleans of the separated candidates, the exact kernel gives
+    the contacts' geometry."""
+
+    graphdef: Any
+    secondary: IncrementalExact
+    threshold: float = 0.05
+    buffers: tuple[str, ...] = ("candidates", "refresh")
+    differentiable: bool = False
+    label: str = ""
+
+    @property
+    def twists(self) -> bool:
+        return self.secondary.twists
+
+    def init_memory(self, slots: int, dtype) -> dict[str, Array]:
+        return self.secondary.init_memory(slots, dtype)
+
+    def rows(self, params, b: PairBatch, caps, memory) -> tuple[Geometry, dict, dict]:
+        name = buffer_name("candidates", self.label)
+        p = neural.contact_probability(self.graphdef, params, b.x_a, b.q_a, b.x_b, b.q_b, b.d_a,
+                                       b.mask, caps[name])
+        tracked = memory["ok"] & memory["flag"]
+        flagged = b.mask & ((p >= self.threshold) | b.deep | tracked)
+        geo, stats, memory = self.secondary.rows(None, replace(b, mask=flagged), caps, memory)
+        return geo, {**stats, f"need_{name}": jnp.sum(b.mask), "flagged": jnp.sum(flagged)}, memory
+
+
 @kernel("neural")
 @dataclass(frozen=True)
 class NeuralPair:
@@ -307,19 +342,28 @@ class SphereWall:
 @kernel("exact_wall")
 @dataclass(frozen=True)
 class ExactWall:
-    """The mesh clipped by the plane in pure JAX (exact to round-off), on compacted entries."""
+    """The mesh clipped by the plane in pure JAX (exact to round-off), on compacted entries;
+    per entry only the triangles in the wall, compacted into its `faces` buffer."""
 
     shape: Any
-    buffers: tuple[str, ...] = ("walls",)
+    buffers: tuple[str, ...] = ("walls", "faces")
     compacted: bool = True
     differentiable: bool = True
     label: str = ""
 
+    @property
+    def limits(self) -> dict[str, int]:
+        """The faces buffer never needs more than the mesh's triangles."""
+        return {"faces": int(self.shape.faces.shape[0])}
+
     def rows(self, params, b: WallBatch, caps) -> tuple[Geometry, dict]:
-        g = exact.plane_rows(self.shape, b.x, b.q, b.d, b.wall_x, b.wall_n)
+        name = buffer_name("faces", self.label)
+        g = exact.plane_rows(self.shape, b.x, b.q, b.d, b.wall_x, b.wall_n, caps[name])
         point = wall_point(g["point"], b.wall_x, b.wall_n)
+        need = jnp.max(jnp.where(b.mask, g["hit"], 0))
         return geometry(jnp.arange(b.mask.shape[0]), g["flag"] & b.mask, g["volume"], g["area"],
-                        -b.wall_n, point), {"_unsure_rows": jnp.zeros_like(b.mask)}
+                        -b.wall_n, point), {f"need_{name}": need,
+                                            "_unsure_rows": jnp.zeros_like(b.mask)}
 
 
 @kernel("neural_wall")
@@ -350,7 +394,7 @@ class FallbackWall:
 
     primary: Any
     secondary: Any
-    buffers: tuple[str, ...] = ("walls",)
+    buffers: tuple[str, ...] = ("walls", "faces")
     compacted: bool = True
     differentiable: bool = True
 
@@ -358,9 +402,19 @@ class FallbackWall:
     def label(self) -> str:
         return self.primary.label
 
+    @property
+    def limits(self) -> dict[str, int]:
+        return self.secondary.limits
+
     def rows(self, params, b: WallBatch, caps) -> tuple[Geometry, dict]:
         g, stats = self.primary.rows(params, b, caps)
         rows = b.mask & (b.deep | stats.pop("_unsure_rows"))
-        alt = jax.lax.cond(jnp.any(rows), lambda: self.secondary.rows(None, b, caps)[0],
-                           lambda: jax.tree.map(jnp.zeros_like, g))
-        return g.where(rows, alt), stats
+        sub = replace(b, mask=rows)
+
+        def exact_rows():
+            geo, st = self.secondary.rows(None, sub, caps)
+            return geo, {k: v for k, v in st.items() if not k.startswith("_")}
+        empty = jax.eval_shape(exact_rows)
+        alt, st = jax.lax.cond(jnp.any(rows), exact_rows, lambda: jax.tree.map(
+            lambda s: jnp.zeros(s.shape, s.dtype), empty))
+        return g.where(rows, alt), {**stats, **st}

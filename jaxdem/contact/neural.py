@@ -40,6 +40,26 @@ def relative_pose(x_a: Array, q_a: Array, x_b: Array, q_b: Array, d_a: Array) ->
     return rel, quat_mul(quat_conj(q_a), q_b)
 
 
+def _candidate_features(net, x_a: Array, q_a: Array, x_b: Array, q_b: Array, d_a: Array,
+                        mask: Array, cap: int) -> tuple[Array, Array, Array]:
+    """The masked pairs compacted into `cap` rows: (their slots, live rows, their features)."""
+    _, at, live = compact(mask, cap)
+    rel, q_rel = relative_pose(x_a[at], q_a[at], x_b[at], q_b[at], d_a[at])
+    pose = jnp.where(live[:, None], jnp.concatenate([rel, q_rel], -1), _IDLE)
+    return at, live, net.features(pose.astype(net.table_a[...].dtype))
+
+
+def contact_probability(graphdef, params, x_a: Array, q_a: Array, x_b: Array, q_b: Array,
+                        d_a: Array, mask: Array, cap: int) -> Array:
+    """The classifier's contact probability of each masked pair (P,), zero at the others:
+    evaluated on the masked pairs compacted into `cap` rows."""
+    net = nnx.merge(graphdef, params)
+    at, live, feats = _candidate_features(net, x_a, q_a, x_b, q_b, d_a, mask, cap)
+    p = jnp.exp(net.log_probs(feats)[..., 1]).astype(x_a.dtype)
+    return jnp.zeros(mask.shape[0], x_a.dtype).at[jnp.where(live, at, mask.shape[0])].set(
+        p, mode="drop")
+
+
 def pair_kind(graphdef, params, x_a: Array, q_a: Array, x_b: Array, q_b: Array, d_a: Array,
               mask: Array, sure: Array, caps: tuple[int, int], confidence: float = 0.0):
     """Predicted contacts of the masked pairs (P,) of one kind as a buffer of caps[1] rows:
@@ -48,11 +68,7 @@ def pair_kind(graphdef, params, x_a: Array, q_a: Array, x_b: Array, q_b: Array, 
     spheres overlap); pairs whose verdict max(p, 1 - p) is below `confidence` are kept in the
     buffer too and flagged, for the exact fallback to decide."""
     net = nnx.merge(graphdef, params)
-    dt = net.table_a[...].dtype
-    _, at_c, live_c = compact(mask, caps[0])
-    rel, q_rel = relative_pose(x_a[at_c], q_a[at_c], x_b[at_c], q_b[at_c], d_a[at_c])
-    pose = jnp.where(live_c[:, None], jnp.concatenate([rel, q_rel], -1), _IDLE)
-    feats = net.features(pose.astype(dt))
+    at_c, live_c, feats = _candidate_features(net, x_a, q_a, x_b, q_b, d_a, mask, caps[0])
     log_p = net.log_probs(feats)[..., 1]
     unsure = live_c & (jnp.abs(jnp.exp(log_p) - 0.5) < confidence - 0.5)
     contact = live_c & ((log_p > jnp.log(0.5)) | sure[at_c] | unsure)

@@ -8,6 +8,8 @@ driver's dispatch table, keyed by species instead of geometry type).
               wrapped in FallbackPair / FallbackWall
     exact     one ExactPair for all kinds (IncrementalExact  (spheres are always analytic)
               with a tolerance > 0), ExactWall
+    hybrid    HybridPair per kind (the nets' classifier
+              detects, IncrementalExact resolves), ExactWall
     NAME      a kernel registered as NAME (`@kernel`) whose class builds its own pair kernels,
               `for_pair(species_a, species_b, label)`, and optionally `for_wall(species, label)`
               (else walls as above: analytic for spheres, mesh clipping for meshes)
@@ -19,11 +21,11 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from ..shapes import Shape
-from .kernels import (KERNELS, ExactPair, ExactWall, FallbackPair, FallbackWall,
+from .kernels import (KERNELS, ExactPair, ExactWall, FallbackPair, FallbackWall, HybridPair,
                       IncrementalExact, NeuralPair, NeuralWall, PotentialPair, SpherePair,
                       SphereWall)
 
-BUILT_IN = ("auto", "neural", "exact")
+BUILT_IN = ("auto", "neural", "exact", "hybrid")
 
 Species = tuple[Shape | None, float]  # (shape or None for an analytic sphere, d_eq)
 
@@ -87,6 +89,18 @@ def build(species: list[Species], backend: str, pairs: bool, walls: bool, nets, 
         else:
             k = ExactPair(spec, int(workers))
         pair_k, pair_p = [k] * len(ks), [None] * len(ks)
+    elif pairs and backend == "hybrid":
+        for n_kind, (a, b) in enumerate(ks):
+            bundle, rev[n_kind] = pair_nets(species[a], species[b], nets)
+            if isinstance(bundle.nets["pp"], PotentialNet):
+                raise ValueError("backend='hybrid' detects contacts with the nets' classifier, "
+                                 "which a potential net has not: give regressor nets (e.g. 'sand')")
+            graphdef, params = nnx.split(bundle.nets["pp"])
+            label = "" if single else f"{a}-{b}"
+            pair_k.append(HybridPair(graphdef, IncrementalExact(
+                _oriented(species, ks, n_kind, rev[n_kind]), float(tolerance), int(workers),
+                label=label), label=label))
+            pair_p.append(params)
     elif pairs:
         conf = confidence if fallback == "exact" else 0.0
         for n_kind, (a, b) in enumerate(ks):
@@ -98,10 +112,8 @@ def build(species: list[Species], backend: str, pairs: bool, walls: bool, nets, 
             else:
                 k = NeuralPair(graphdef, conf, label=label)
             if fallback == "exact":
-                oa, ob = (b, a) if rev[n_kind] else (a, b)  # the exact geometry oriented as the nets
-                spec = [None] * len(ks)
-                spec[n_kind] = (species[oa][0], species[ob][0], species[ob][1] / species[oa][1])
-                k = FallbackPair(k, ExactPair(tuple(spec), int(workers), buffers=()))
+                k = FallbackPair(k, ExactPair(_oriented(species, ks, n_kind, rev[n_kind]),
+                                              int(workers), buffers=()))
             pair_k.append(k)
             pair_p.append(params)
     wall_k: list = []
@@ -113,7 +125,7 @@ def build(species: list[Species], backend: str, pairs: bool, walls: bool, nets, 
                 k, p = custom.for_wall(species[s], label), None
             elif shape is None:
                 k, p = SphereWall(), None
-            elif backend == "exact" or custom is not None:
+            elif backend in ("exact", "hybrid") or custom is not None:
                 k, p = ExactWall(shape, label=label), None
             else:
                 graphdef, p = nnx.split(shape_nets(shape, nets).nets["pb"])
@@ -128,6 +140,15 @@ def build(species: list[Species], backend: str, pairs: bool, walls: bool, nets, 
                   wall_of=wall_of),
             tuple(pair_p[pair_of.index(g)] for g in range(len(pair))),
             tuple(wall_p[wall_of.index(g)] for g in range(len(wall))))
+
+
+def _oriented(species: list[Species], ks: list[tuple[int, int]], n_kind: int,
+              rev: bool) -> tuple:
+    """The exact kernel's kinds for kind n_kind alone (None elsewhere), oriented as the nets."""
+    a, b = ks[n_kind][::-1] if rev else ks[n_kind]
+    spec: list = [None] * len(ks)
+    spec[n_kind] = (species[a][0], species[b][0], species[b][1] / species[a][1])
+    return tuple(spec)
 
 
 def custom_kernel(backend: str):

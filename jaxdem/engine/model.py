@@ -108,8 +108,19 @@ class Model:
     def pair_buffers(self) -> tuple[str, ...]:
         return tuple(dict.fromkeys(buffer_name(b, k.label) for k in self.table.pair for b in k.buffers))
 
+    def full_sizes(self, slots: int) -> dict[str, int]:
+        """The most each buffer can need: a pair buffer every one of the `slots` neighbour
+        slots, a wall buffer every particle-wall entry, and a buffer a kernel bounds itself
+        (its `limits`, e.g. a mesh's triangle count) that bound."""
+        pair = set(self.pair_buffers)
+        out = {k: slots if k in pair else max(1, self.n * self.n_walls) for k in self.buffers}
+        for k in self.table.pair + self.table.wall:
+            out.update({buffer_name(b, k.label): m for b, m in getattr(k, "limits", {}).items()})
+        return out
 
-_FAMILY = {"sphere": "sphere", "sphere_wall": "sphere", "exact": "exact", "exact_wall": "exact"}
+
+_FAMILY = {"sphere": "sphere", "sphere_wall": "sphere", "exact": "exact", "incremental": "exact",
+           "exact_wall": "exact", "hybrid": "hybrid"}
 
 
 def _family(kernels: tuple) -> str | None:
@@ -153,6 +164,7 @@ def zeros_state(x: Array, q: Array, v: Array, omega_body: Array, inertia: Array,
              "elastic": jnp.zeros((), x.dtype),
              "out_of_range": jnp.zeros((), jnp.int32), "unsure": jnp.zeros((), jnp.int32),
              "candidates": jnp.zeros((), jnp.int32), "refreshed": jnp.zeros((), jnp.int32),
+             "flagged": jnp.zeros((), jnp.int32),
              **{f"need_{k}": jnp.zeros((), jnp.int32) for k in buffers}}
     return State(x=x, q=q, v=v, pi=omega_body * inertia, force=z, torque=z,
                  hist_ij=jnp.full((2, 1), n, jnp.int32), hist_f=jnp.zeros((1, 3), x.dtype),

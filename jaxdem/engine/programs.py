@@ -67,6 +67,7 @@ def chunk_runner(steps: int, cap: tuple):
                    "contacts_pb": s.stats["contacts_pb"],
                    "out_of_range": s.stats["out_of_range"], "unsure": s.stats["unsure"],
                    "candidates": s.stats["candidates"], "refreshed": s.stats["refreshed"],
+                   "flagged": s.stats["flagged"],
                    **{k: v for k, v in s.stats.items() if k.startswith("need_")},
                    "max_speed": jnp.max(jnp.linalg.norm(s.v, axis=-1))}
             return (s, nb, rows), out

@@ -42,21 +42,24 @@ class Simulation:
                  max_speed: float = 100.0, workers: int = 2, dtype=jnp.float64,
                  fallback: str | None = "exact", confidence: float = 0.0,
                  tolerance: float = 0.0):
-        """backend: "auto" (spheres: sphere; meshes: neural), "neural" or "exact" (meshes), or
-        the name of a registered geometry kernel (`jaxdem.contact.kernels`, docs/ARCHITECTURE.md).
+        """backend: "auto" (spheres: sphere; meshes: neural), "neural", "exact" or "hybrid"
+        (meshes; hybrid: the nets' classifier picks the candidates that may touch, exact geometry
+        resolves them), or the name of a registered geometry kernel (`jaxdem.contact.kernels`,
+        docs/ARCHITECTURE.md).
         fallback: "exact" gives neural contacts beyond the nets' training range (inner spheres
         overlapping, or a wall closer than the inner sphere) exact geometry (pairs: manifold3d
         through a callback, only in steps that have such contacts; walls: mesh clipping); None
         leaves them to the nets (counted and reported) and keeps the run differentiable.
         confidence: with fallback="exact", contacts whose classifier verdict max(p, 1 - p) is
         below it (e.g. 0.9: p between 0.1 and 0.9) get exact geometry too; 0 (default): off.
-        tolerance (exact backend): 0 evaluates every candidate pair every step; > 0 evaluates
+        tolerance (exact and hybrid backends): 0 evaluates every candidate pair every step; > 0 evaluates
         a pair again only once its motion since the last evaluation exceeds tolerance x its
         overlap depth (a separated one: its gap), the volume expanded in between
         (`jaxdem.contact.incremental`, docs/PHYSICS.md).
         capacity: initial sizes of the kernels' buffers by name (`Model.buffers`: "candidates",
-        "contacts", "walls", or per kind "candidates:0-1", ...); the others are sized from the
-        first evaluation (x 1.15); all grow, with a rerun of the chunk, when a run outgrows them."""
+        "contacts", "walls", "faces", or per kind "candidates:0-1", ...), at least what the
+        first evaluation needs; the others are sized from that evaluation (x 1.15); all grow,
+        with a rerun of the chunk, when a run outgrows them."""
         if not scene.groups:
             raise ValueError("the scene has no particles: add_spheres or add_particles first")
         self.scene, self.max_speed, self.dtype = scene, max_speed, dtype
@@ -66,25 +69,23 @@ class Simulation:
             if not 0.0 <= confidence < 1.0 or (confidence > 0 and fallback != "exact"):
                 raise ValueError(f"confidence must be in [0, 1) and needs fallback='exact' (low-"
                                  f"confidence contacts go to the exact backend), got {confidence!r}")
-            if tolerance < 0 or (tolerance > 0 and backend != "exact"):
-                raise ValueError(f"tolerance must be >= 0 and applies to backend='exact' (its "
-                                 f"pairs evaluated incrementally), got {tolerance!r} with "
-                                 f"backend={backend!r}")
+            if tolerance < 0 or (tolerance > 0 and backend not in ("exact", "hybrid")):
+                raise ValueError(f"tolerance must be >= 0 and applies to backend='exact' or "
+                                 f"'hybrid' (their pairs evaluated incrementally), got "
+                                 f"{tolerance!r} with backend={backend!r}")
             self.model, self.state = build(scene, float(dt), backend, nets, workers, fallback,
                                            float(confidence), dtype, float(tolerance))
             d = float(np.max(np.asarray(self.model.d_eq)))
             self.skin = 0.1 * d if skin is None else float(skin)
             self._nbr_fn, self.nbrs = self._neighbours()
             slots = 1 if self.nbrs is None else int(self.nbrs.idx.shape[1])
-            pair = set(self.model.pair_buffers)
-            full = {k: slots if k in pair else max(1, self.model.n * self.model.n_walls)
-                    for k in self.model.buffers}
+            full = self.model.full_sizes(slots)
             given = dict(capacity or {})
-            # one evaluation (one compile): at full size where a buffer is to be sized from it
-            self.state, self.rows = self._evaluate(self.state, {**full, **given})
-            need = self.state.stats
-            self.capacity = {k: int(given[k]) if k in given else
-                             _bucket(int(1.15 * int(need[f"need_{k}"])) + 16) for k in full}
+            # one evaluation at full size (exact whatever the capacities), which sizes them
+            self.state, self.rows = self._evaluate(self.state, full)
+            need = {k: int(self.state.stats[f"need_{k}"]) for k in full}
+            self.capacity = {k: max(int(given[k]), need[k]) if k in given else
+                             _bucket(int(1.15 * need[k]) + 16) for k in full}
         speed = float(np.max(np.linalg.norm(np.asarray(self.state.v), axis=1)))
         est = critical_dt(self.model, speed=speed)
         if dt > est:
@@ -123,7 +124,8 @@ class Simulation:
         each kind's buffer gets the size given for its buffer type."""
         size = {"candidates": candidates, "contacts": contacts, "walls": walls,
                 "refresh": candidates}
-        self.capacity = {b: _bucket(int(size[b.split(":")[0]])) for b in self.model.buffers}
+        self.capacity = {b: _bucket(int(size[b.split(":")[0]])) if b.split(":")[0] in size
+                         else self.capacity[b] for b in self.model.buffers}
         if self.nbrs is not None:
             self.nbrs = self.allocate_neighbours(self.state.x, int(neighbour_slots))
 

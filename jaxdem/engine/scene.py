@@ -9,8 +9,8 @@ from it.
     sim = Simulation(scene, dt=1e-5)                             # or the runner (runner.py)
 
 Backends: a scene of spheres uses the analytic `sphere` kernels; mesh particles use their
-shape's `neural` nets (shipped nets are found by mesh, or pass `nets=`), `exact` geometry, or a
-registered kernel. Interaction kinds a scene lacks are not traced (no walls: no particle-wall
+shape's `neural` nets (shipped nets are found by mesh, or pass `nets=`), `exact` geometry, the
+`hybrid` of both (the nets' classifier detects, exact geometry resolves), or a registered kernel. Interaction kinds a scene lacks are not traced (no walls: no particle-wall
 code; one particle: no pair code).
 """
 

@@ -16,19 +16,22 @@ def collision_scene(contact: str, side: int = 3, speed: float = 0.2, seed: int =
     """An undamped, frictionless, weightless cluster of side^3 sand grains on a lattice of
     spacing 1.5 d_eq (apart), randomly oriented, thrown at its centre at `speed` (plus 25 % random): the
     grains collide many times, in pairs and several at once, and fly apart. contact: 'regressor'
-    (default nets sand-fast), 'potential' (sand-potential) or 'exact' (manifold3d; with
-    `tolerance` > 0 evaluated incrementally)."""
+    (default nets sand-fast), 'potential' (sand-potential), 'exact' (manifold3d; with
+    `tolerance` > 0 evaluated incrementally) or 'hybrid' (the sand nets' classifier detects,
+    exact geometry resolves)."""
     import jax
 
     from ..engine import Scene, Simulation
     from ..nets import load_nets
 
-    if contact not in ("regressor", "potential", "exact"):
-        raise ValueError(f"contact must be 'regressor', 'potential' or 'exact', got {contact!r}")
-    if tolerance and contact != "exact":
-        raise ValueError("tolerance applies to contact='exact' (incremental exact geometry)")
+    if contact not in ("regressor", "potential", "exact", "hybrid"):
+        raise ValueError(f"contact must be 'regressor', 'potential', 'exact' or 'hybrid', got "
+                         f"{contact!r}")
+    if tolerance and contact not in ("exact", "hybrid"):
+        raise ValueError("tolerance applies to contact='exact' or 'hybrid' (incremental exact "
+                         "geometry)")
     bundle = None
-    if contact != "exact":
+    if contact not in ("exact", "hybrid"):
         bundle = load_nets(nets or ("sand-potential" if contact == "potential" else "sand-fast"))
         if bundle.contact != contact:
             raise ValueError(f"nets {nets} hold a {bundle.contact} pp model, not a {contact}")
@@ -41,8 +44,9 @@ def collision_scene(contact: str, side: int = 3, speed: float = 0.2, seed: int =
     with jax.enable_x64(True):
         sc = Scene(gravity=(0.0, 0.0, 0.0), damping=0.0, mu=0.0, kt=0.0)
         sc.add_particles(sand(400), d_eq, x, q, velocities=v)
-        if contact == "exact":
-            return Simulation(sc, dt=dt, backend="exact", tolerance=tolerance, workers=workers)
+        if contact in ("exact", "hybrid"):
+            return Simulation(sc, dt=dt, backend=contact, tolerance=tolerance, workers=workers,
+                              nets=nets)
         return Simulation(sc, dt=dt, backend="neural", nets=bundle, fallback=None)
 
 
