@@ -4,7 +4,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxdem.contact.clip import clip_mesh
+from jaxdem.contact.clip import clip_mesh, clip_rows
+from jaxdem.contact.exact import patches
 from jaxdem.geometry import exact_plane_contacts
 from jaxdem.shapes import bolt, sand
 
@@ -24,29 +25,33 @@ def test_clipping_matches_manifold3d_trim_by_plane():
             np.testing.assert_allclose(np.asarray(got[k]), getattr(ref, k), atol=1e-12)
 
 
-def test_clipping_only_the_triangles_in_the_wall_changes_nothing():
-    """With the hit triangles compacted into a buffer that holds them all, the fields equal
-    the clip of every triangle; the hit count is each row's triangles with a corner inside."""
+def test_clipping_only_the_patches_in_the_wall_changes_nothing():
+    """With the (row, surface patch) pairs whose patch's bounding sphere reaches into the wall
+    compacted into a buffer that holds them all, the fields of every live row equal the clip
+    of every triangle; dead rows are empty; the count is those pairs'; a buffer of half the
+    need is wrong."""
     shape = sand(400)
+    tri, centre, radius = patches(shape)
+    assert sorted(tri[tri.any(2)].reshape(-1, 3).tolist()) == sorted(shape.faces.tolist())
     rng = np.random.default_rng(4)
     n = rng.normal(size=(40, 3))
     n /= np.linalg.norm(n, axis=1, keepdims=True)
     d = shape.r_bound - rng.uniform(0.0, 0.1, 40)  # shallow to 10 % of d_eq deep
+    live = np.arange(40) % 5 != 0
     with jax.enable_x64(True):
         verts = jnp.asarray(shape.vertices)
-        clip = lambda cap: jax.vmap(lambda a, b: clip_mesh(verts, shape.faces, a, b, cap))(  # noqa: E731
-            jnp.asarray(n), jnp.asarray(d))
-        full = clip(None)
-        s = np.asarray(shape.vertices) @ n.T - d  # (V, rows)
-        hit = (s[shape.faces].max(1) >= 0).sum(0)
-        np.testing.assert_array_equal(np.asarray(full["hit"]), hit)
-        assert 0 < hit.max() < shape.faces.shape[0] // 4 and full["flag"].any()
-        part = clip(int(hit.max()))
-        for k in ("flag", "volume", "area", "point"):
-            np.testing.assert_allclose(np.asarray(part[k]), np.asarray(full[k]), rtol=1e-12,
-                                       atol=1e-15)
-        short = clip(int(hit.max()) - 1)  # a row the buffer cannot hold is wrong
-        assert float(np.max(np.abs(np.asarray(short["volume"]) - np.asarray(full["volume"])))) > 1e-9
+        full = jax.vmap(lambda a, b: clip_mesh(verts, shape.faces, a, b))(jnp.asarray(n), jnp.asarray(d))
+        need = int((live[:, None] & (n @ centre.T - d[:, None] + radius >= 0)).sum())
+        assert need < 0.25 * live.sum() * len(tri)  # a few patches of each mesh
+        rows = lambda cap: clip_rows(verts, (tri, centre, radius), jnp.asarray(n),  # noqa: E731
+                                     jnp.asarray(d), jnp.asarray(live), cap)
+        part, short = rows(need), rows(need // 2)
+    assert int(part["hit"]) == need and bool(np.asarray(full["flag"])[live].any())
+    for k in ("flag", "volume", "area", "point"):
+        got, ref = np.asarray(part[k]), np.asarray(full[k])
+        np.testing.assert_allclose(got[live], ref[live], rtol=1e-12, atol=1e-15)
+        assert not got[~live].any()
+    assert float(np.max(np.abs(np.asarray(short["volume"]) - np.asarray(full["volume"]))[live])) > 1e-9
 
 
 def test_clipped_volume_derivative_is_minus_the_contact_area():
@@ -63,10 +68,10 @@ def test_clipped_volume_derivative_is_minus_the_contact_area():
         assert abs(float(jax.grad(v)(d0)) + area) < 1e-9 * area
 
 
-def test_a_wall_contact_with_more_triangles_than_its_buffer_grows_it_and_reruns():
-    """A grain thrown into the floor at 1 m/s: its triangles in the wall outgrow the faces
-    buffer sized at the start (none in the wall then), the runner grows the buffer and reruns,
-    and the run ends where a run with room for every triangle ends."""
+def test_a_wall_contact_with_more_patches_than_its_buffer_grows_it_and_reruns():
+    """A grain thrown into the floor at 1 m/s: its surface patches in the wall outgrow the
+    buffer sized at the start (the grain not yet in the wall), the runner grows the buffer and
+    reruns, and the run ends where a run with room for every patch ends."""
     from jaxdem.engine import Scene, Simulation
 
     shape = sand(400)
@@ -74,17 +79,17 @@ def test_a_wall_contact_with_more_triangles_than_its_buffer_grows_it_and_reruns(
     with jax.enable_x64(True):
         def sim(capacity):
             sc = Scene(gravity=(0, 0, 0), damping=0.0, mu=0.0)
-            sc.add_particles(shape, 0.01, [[0.0, 0.0, (0.001 - lowest) * 0.01]],
+            sc.add_particles(shape, 0.01, [[0.0, 0.0, (0.2 - lowest) * 0.01]],
                              velocities=[[0.0, 0.0, -1.0]])
             sc.add_wall((0, 0, 0), (0, 0, 1))
             return Simulation(sc, dt=1e-6, backend="exact", capacity=capacity)
-        small, ref = sim(None), sim({"faces": shape.faces.shape[0]})
-        assert small.capacity["faces"] == 16
+        small, ref = sim(None), sim({"patches": 4 * len(patches(shape)[0])})
+        start = small.capacity["patches"]  # sized for the grain not yet in the wall
         logs: list[str] = []
-        out = small.run(300, chunk=300, log=logs.append)
-        ref.run(300, chunk=300, log=lambda *_: None)
-    assert out["contacts_pb"].max() == 1 and int(np.max(out["need_faces"])) > 16
-    assert any("buffer overflow (faces)" in m for m in logs)
+        out = small.run(2400, chunk=1200, log=logs.append)
+        ref.run(2400, chunk=1200, log=lambda *_: None)
+    assert out["contacts_pb"].max() == 1 and int(np.max(out["need_patches"])) > start
+    assert any("buffer overflow (patches)" in m for m in logs)
     np.testing.assert_allclose(np.asarray(small.state.x), np.asarray(ref.state.x), rtol=1e-12)
     np.testing.assert_allclose(np.asarray(small.state.v), np.asarray(ref.state.v), rtol=1e-9,
                                atol=1e-12)

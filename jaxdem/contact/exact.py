@@ -13,6 +13,8 @@ the engine compacts (particle-wall entries within a bounding radius).
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -20,7 +22,7 @@ import numpy as np
 from ..geometry import exact_pair_contacts, exact_pair_contacts_and_gaps
 from ..quaternions import quat_to_matrix
 from ..shapes import Shape
-from .clip import clip_mesh
+from .clip import clip_rows, surface_patches
 from .neural import relative_pose
 
 Array = jax.Array
@@ -119,16 +121,21 @@ def pair_geometry(static, x_a: Array, q_a: Array, x_b: Array, q_b: Array, d_a: A
     return to_world(unit_fields(kinds, workers, rel, q_rel, kind, candidate), x_a, q_a, d_a)
 
 
+@lru_cache(maxsize=16)
+def patches(shape: Shape) -> tuple:
+    """The shape's surface patches for wall clipping (`clip.surface_patches`), made once."""
+    return surface_patches(np.asarray(shape.vertices), np.asarray(shape.faces))
+
+
 def plane_rows(shape: Shape, x: Array, q: Array, d: Array, wall_x: Array, wall_n: Array,
-               faces: int | None = None) -> dict[str, Array]:
-    """Exact fields of particle-wall rows (flat (M,) arrays, one shape) by mesh clipping, and
-    `hit`, each row's number of triangles in the wall; `faces`: how many of them are clipped
-    (exact while hit <= faces; None: all)."""
+               live: Array, cap: int) -> dict[str, Array]:
+    """Exact fields of the live particle-wall rows (flat (M,) arrays, one shape) by mesh
+    clipping of their surface patches that reach into the wall, compacted into `cap` entries,
+    and `hit`, their number (exact while hit <= cap)."""
     rot = quat_to_matrix(q)
     n_body = -jnp.einsum("...ji,...j->...i", rot, wall_n)
     dist = jnp.sum((x - wall_x) * wall_n, -1) / d
-    verts = jnp.asarray(shape.vertices, x.dtype)
-    g = jax.vmap(lambda nb, di: clip_mesh(verts, shape.faces, nb, di, faces))(n_body, dist)
+    g = clip_rows(jnp.asarray(shape.vertices, x.dtype), patches(shape), n_body, dist, live, cap)
     return {"flag": g["flag"], "volume": g["volume"] * d ** 3, "area": g["area"] * d ** 2,
             "point": x + jnp.einsum("...ij,...j->...i", rot, g["point"]) * d[..., None],
             "hit": g["hit"]}

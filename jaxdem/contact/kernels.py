@@ -342,27 +342,27 @@ class SphereWall:
 @kernel("exact_wall")
 @dataclass(frozen=True)
 class ExactWall:
-    """The mesh clipped by the plane in pure JAX (exact to round-off), on compacted entries;
-    per entry only the triangles in the wall, compacted into its `faces` buffer."""
+    """The mesh clipped by the plane in pure JAX (exact to round-off), on compacted entries:
+    only their surface patches that reach into the wall, compacted over all entries into its
+    `patches` buffer."""
 
     shape: Any
-    buffers: tuple[str, ...] = ("walls", "faces")
+    buffers: tuple[str, ...] = ("walls", "patches")
     compacted: bool = True
     differentiable: bool = True
     label: str = ""
 
     @property
     def limits(self) -> dict[str, int]:
-        """The faces buffer never needs more than the mesh's triangles."""
-        return {"faces": int(self.shape.faces.shape[0])}
+        """First size of the patches buffer: four meshes' patches (the runner grows it)."""
+        return {"patches": 4 * len(exact.patches(self.shape)[0])}
 
     def rows(self, params, b: WallBatch, caps) -> tuple[Geometry, dict]:
-        name = buffer_name("faces", self.label)
-        g = exact.plane_rows(self.shape, b.x, b.q, b.d, b.wall_x, b.wall_n, caps[name])
+        name = buffer_name("patches", self.label)
+        g = exact.plane_rows(self.shape, b.x, b.q, b.d, b.wall_x, b.wall_n, b.mask, caps[name])
         point = wall_point(g["point"], b.wall_x, b.wall_n)
-        need = jnp.max(jnp.where(b.mask, g["hit"], 0))
         return geometry(jnp.arange(b.mask.shape[0]), g["flag"] & b.mask, g["volume"], g["area"],
-                        -b.wall_n, point), {f"need_{name}": need,
+                        -b.wall_n, point), {f"need_{name}": g["hit"],
                                             "_unsure_rows": jnp.zeros_like(b.mask)}
 
 
@@ -394,7 +394,7 @@ class FallbackWall:
 
     primary: Any
     secondary: Any
-    buffers: tuple[str, ...] = ("walls", "faces")
+    buffers: tuple[str, ...] = ("walls", "patches")
     compacted: bool = True
     differentiable: bool = True
 

@@ -68,10 +68,14 @@ def restore(sim, path) -> None:
 
 def stored_rows(sim) -> dict:
     """The contact rows of sim's current state with the springs it stores (its last
-    evaluation's), for a state that did not come out of a step (a restored one)."""
+    evaluation's), for a state that did not come out of a step (a restored one); buffers it
+    outgrows are grown."""
+    from .runner import _bucket
     from .step import carry_history
 
-    _, rows = sim._evaluate(sim.state)
+    _, rows, need = sim._evaluate_sized(sim.state, sim.capacity)
+    sim.capacity = {k: c if need[k] <= c else _bucket(int(1.15 * need[k]) + 16)
+                    for k, c in sim.capacity.items()}
     out = dict(rows)
     if "pp" in rows:
         hist = carry_history(sim.state, sim.nbrs.idx, sim.model.n).hist_f

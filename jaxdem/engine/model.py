@@ -109,9 +109,9 @@ class Model:
         return tuple(dict.fromkeys(buffer_name(b, k.label) for k in self.table.pair for b in k.buffers))
 
     def full_sizes(self, slots: int) -> dict[str, int]:
-        """The most each buffer can need: a pair buffer every one of the `slots` neighbour
-        slots, a wall buffer every particle-wall entry, and a buffer a kernel bounds itself
-        (its `limits`, e.g. a mesh's triangle count) that bound."""
+        """The first size of each buffer: a pair buffer every one of the `slots` neighbour
+        slots, a wall buffer every particle-wall entry (the most they can need), and a buffer a
+        kernel sizes itself its `limits` (e.g. a mesh's triangle count; grown if outgrown)."""
         pair = set(self.pair_buffers)
         out = {k: slots if k in pair else max(1, self.n * self.n_walls) for k in self.buffers}
         for k in self.table.pair + self.table.wall:

@@ -57,7 +57,7 @@ class Simulation:
         overlap depth (a separated one: its gap), the volume expanded in between
         (`jaxdem.contact.incremental`, docs/PHYSICS.md).
         capacity: initial sizes of the kernels' buffers by name (`Model.buffers`: "candidates",
-        "contacts", "walls", "faces", or per kind "candidates:0-1", ...), at least what the
+        "contacts", "walls", "patches", or per kind "candidates:0-1", ...), at least what the
         first evaluation needs; the others are sized from that evaluation (x 1.15); all grow,
         with a rerun of the chunk, when a run outgrows them."""
         if not scene.groups:
@@ -81,9 +81,8 @@ class Simulation:
             slots = 1 if self.nbrs is None else int(self.nbrs.idx.shape[1])
             full = self.model.full_sizes(slots)
             given = dict(capacity or {})
-            # one evaluation at full size (exact whatever the capacities), which sizes them
-            self.state, self.rows = self._evaluate(self.state, full)
-            need = {k: int(self.state.stats[f"need_{k}"]) for k in full}
+            # an evaluation at full size (exact whatever the capacities), which sizes them
+            self.state, self.rows, need = self._evaluate_sized(self.state, full)
             self.capacity = {k: max(int(given[k]), need[k]) if k in given else
                              _bucket(int(1.15 * need[k]) + 16) for k in full}
         speed = float(np.max(np.linalg.norm(np.asarray(self.state.v), axis=1)))
@@ -141,6 +140,18 @@ class Simulation:
         c = self.caps if capacity is None else tuple(sorted(capacity.items()))
         slots = None if self.nbrs is None else Slots(self.nbrs.idx)
         return programs.evaluate_program(self.model, state, slots, c)
+
+    def _evaluate_sized(self, state: State, capacity: dict) -> tuple[State, dict, dict]:
+        """An evaluation of `state` with buffers of at least `capacity` that held every row it
+        needed (evaluated again at a grown size where one overflowed): (state, rows, needs)."""
+        for _ in range(4):
+            out, rows = self._evaluate(state, capacity)
+            need = {k: int(out.stats[f"need_{k}"]) for k in capacity}
+            over = {k: _bucket(int(1.15 * n) + 16) for k, n in need.items() if n > capacity[k]}
+            if not over:
+                return out, rows, need
+            capacity = {**capacity, **over}
+        raise SimulationError(f"the evaluation still overflows its buffers at {capacity}")
 
     # ---- running ----------------------------------------------------------------------------
     def _chunk_fn(self, steps: int, work: float | None = None):
