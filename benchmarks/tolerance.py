@@ -51,8 +51,8 @@ def table(rows: list[dict]) -> list[str]:
         lines.append(
             f"| {r['backend']} | {r['tol']:g} | {r['cundall']:.3g} | {r['refresh_fraction']:.4f} | "
             f"{flagged} | {r['force_error']:.2e} | {r['force_error_p95']:.2e} | "
-            f"{r['normal_error_deg']:.3f} | {r['missed']} / {r['extra']} | "
-            f"{r.get('energy_drift', float('nan')):.1e} |")
+            f"{r['normal_error_deg']:.3f} | {r['missed']} / {r['extra']} | " +
+            (f"{r['energy_drift']:.1e} |" if "energy_drift" in r else "– |"))
     return lines
 
 
