@@ -66,6 +66,40 @@ def test_clipped_volume_derivative_is_minus_the_contact_area():
         fd = (float(v(d0 + h)) - float(v(d0 - h))) / (2 * h)
         assert abs(fd + area) < 1e-6 * area
         assert abs(float(jax.grad(v)(d0)) + area) < 1e-9 * area
+        # the engine's form (patches compacted into a buffer) has the same derivative
+        rows = lambda d: clip_rows(jnp.asarray(shape.vertices), patches(shape), n[None],  # noqa: E731
+                                   jnp.atleast_1d(d), jnp.ones(1, bool), 64)["volume"][0]
+        assert abs(float(jax.grad(rows)(d0)) + area) < 1e-9 * area
+
+
+def test_a_restored_state_deeper_in_the_wall_grows_the_patches_buffer():
+    """A checkpoint of a grain pressed into the floor, restored into a fresh Simulation of the
+    grain still in the air (its patches buffer sized for that): the restore's evaluation grows
+    the buffer and its rows equal the saving Simulation's."""
+    import tempfile
+
+    from jaxdem.engine import Scene, Simulation
+
+    shape = sand(400)
+    lowest = float(np.min(np.asarray(shape.vertices)[:, 2]))
+    with jax.enable_x64(True):
+        def sim():
+            sc = Scene(gravity=(0, 0, 0), damping=0.0, mu=0.0)
+            sc.add_particles(shape, 0.01, [[0.0, 0.0, (0.2 - lowest) * 0.01]],
+                             velocities=[[0.0, 0.0, -1.0]])
+            sc.add_wall((0, 0, 0), (0, 0, 1))
+            return Simulation(sc, dt=1e-6, backend="exact")
+        deep, fresh = sim(), sim()
+        deep.run(2400, chunk=1200, log=lambda *_: None)
+        with tempfile.TemporaryDirectory() as tmp:
+            deep.save(tmp)
+            start = fresh.capacity["patches"]
+            fresh.restore(tmp)
+    assert int(deep.state.stats["need_patches"]) > start
+    assert fresh.capacity["patches"] >= int(deep.state.stats["need_patches"])
+    a, b = deep.rows["pb"].geo, fresh.rows["pb"].geo
+    assert bool(np.asarray(a.live).any())
+    np.testing.assert_allclose(np.asarray(b.volume), np.asarray(a.volume), rtol=1e-12)
 
 
 def test_a_wall_contact_with_more_patches_than_its_buffer_grows_it_and_reruns():
