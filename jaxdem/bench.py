@@ -147,14 +147,16 @@ def force_errors(rows, ref) -> dict:
             "contacts": int(lb.sum()), "missed": int((lb & ~la).sum()), "extra": int((la & ~lb).sum())}
 
 
-STATES = {"packed": "packed", "collapse": "collapse", "triaxial": "triaxial_shear"}
+STATES = {"packed": "packed", "settled": "settled", "collapse": "collapse",
+          "triaxial": "triaxial_shear"}
 
 
 def state_scene(state: str, backend: str, tolerance: float = 0.0, n: int = 2400,
                 vertices: int = 400, threads: int | None = None, dt: float = 1e-5,
                 d_eq: float = 0.01, side: float = 0.1, nets: str | None = None):
     """A Simulation of `backend` at one of the benchmarks' dense states: "packed" (the cached
-    packing at rest), "collapse" (that packing flowing out of its opened box,
+    packing, at rest under the nets), "settled" (that packing at rest under exact geometry,
+    `jaxdem.scenes.settled`), "collapse" (the packing flowing out of its opened box,
     `jaxdem.scenes.flow`) or "triaxial" (the paper-size dense specimen in shear,
     `scenarios.triaxial.sheared`; n, vertices, d_eq and side are its own)."""
     from .scenes import scene

@@ -131,10 +131,12 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--contact", choices=["regressor", "potential", "exact", "hybrid"],
                    default="regressor",
                    help="energy: the pp model (default nets sand-fast or sand-potential)")
-    b.add_argument("--state", choices=["packed", "collapse", "triaxial"], default="packed",
-                   help="cundall, tolerance: the packing at rest, its collapse 0.1 s after its "
-                        "x+ wall opened, or the paper-size dense triaxial specimen at 3 %% axial "
-                        "strain (each made once with the sand-fast nets and cached)")
+    b.add_argument("--state", choices=["packed", "settled", "collapse", "triaxial"],
+                   default="packed",
+                   help="cundall, tolerance: the packing at rest under the nets, the same at "
+                        "rest under exact geometry, its collapse 0.1 s after its x+ wall opened, "
+                        "or the paper-size dense triaxial specimen at 3 %% axial strain (each "
+                        "made once and cached; settled: hours, resumable)")
     b.add_argument("--tol", type=float, default=0.0,
                    help="exact and hybrid backends (cundall, energy): evaluate a pair again only once it "
                         "has moved tol x its overlap depth since its last evaluation (0: every "

@@ -175,6 +175,7 @@ class IncrementalExact:
     tol: float
     workers: int = 2
     search: float = 0.05
+    floor: float = 0.0
     buffers: tuple[str, ...] = ("refresh",)
     differentiable: bool = False
     label: str = ""
@@ -193,7 +194,8 @@ class IncrementalExact:
                             rel.dtype)[b.kind]
         mem = incremental.forget(memory, b.mask)
         du, dtheta = incremental.pose_change(mem, rel, q_rel)
-        due = incremental.due(mem, b.mask, incremental.motion(du, dtheta, reach), self.tol)
+        due = incremental.due(mem, b.mask, incremental.motion(du, dtheta, reach), self.tol,
+                               self.floor)
         name = buffer_name("refresh", self.label)
         _, at, live = compact(due, caps[name])
         fresh = _exact_rows(self.kinds, self.workers, b, at, live, rel, q_rel,

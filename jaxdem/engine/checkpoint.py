@@ -15,13 +15,16 @@ import numpy as np
 
 
 def save(sim, path) -> None:
-    """Write the full State and the buffer capacities (orbax, atomic); `restore` resumes."""
+    """Write the State and the buffer capacities (orbax, atomic); `restore` resumes. The
+    kernels' memories are caches that `restore` evaluates afresh: one slot of each is kept
+    (orbax refuses empty arrays), so a checkpoint stays the size of the particles and springs."""
     import orbax.checkpoint as ocp
 
     path = Path(path).resolve()
     path.mkdir(parents=True, exist_ok=True)
     io = ocp.StandardCheckpointer()
-    io.save(path / "state", sim.state, force=True)
+    kept = sim.state.replace(memory=jax.tree.map(lambda a: a[:1], sim.state.memory))
+    io.save(path / "state", kept, force=True)
     io.wait_until_finished()
     meta = {"capacity": sim.capacity, "n": sim.model.n, "dt": float(sim.model.dt),
             "neighbour_capacity": None if sim.nbrs is None else int(sim.nbrs.idx.shape[1]),

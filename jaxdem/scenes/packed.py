@@ -109,10 +109,12 @@ def similar_kn(d_eq: float, kn: float = 1e14) -> float:
 
 def packed_simulation(backend: str, n: int, vertices: int, threads: int, dt: float = 1e-5,
                       nets: str | None = None, d_eq: float = 0.01, side: float = 0.1,
-                      fallback: str | None = "exact", tolerance: float = 0.0):
+                      fallback: str | None = "exact", tolerance: float = 0.0,
+                      kt: float | None = None):
     """A Simulation of the cached packed state of n `vertices`-vertex sand grains of d_eq in a
     box of `side`; `nets`: a nets directory or shipped name (default: the shipped sand nets);
-    `tolerance`: the exact backend's (0: every candidate every step)."""
+    `tolerance`: the exact backend's (0: every candidate every step); `kt`: tangential
+    stiffness (default the Scene's)."""
     import jax
 
     from ..engine import Scene, Simulation
@@ -122,7 +124,7 @@ def packed_simulation(backend: str, n: int, vertices: int, threads: int, dt: flo
     side = packed["side"]
     shape = sand(vertices)
     with jax.enable_x64(True):
-        sc = Scene(gravity=(0.0, 0.0, -9.81), kn=similar_kn(d_eq))
+        sc = Scene(gravity=(0.0, 0.0, -9.81), kn=similar_kn(d_eq), **({} if kt is None else {"kt": kt}))
         sc.add_box((0.0, 0.0, 0.0), (side, side, 10 * side))
         sc.add_particles(shape, d_eq, packed["x"], packed["q"])
         bundle = None
