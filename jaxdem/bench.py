@@ -123,23 +123,30 @@ def energy(contact: str, side: int = 3, steps: int = 6000, speed: float = 0.2, s
 
 
 def force_errors(rows, ref) -> dict:
-    """Normal contact forces F = fn n of pair rows against reference rows of the same slots:
-    force_error = sum |dF| / sum |F_ref| over contacts of either, force_error_p95 the 95th
+    """Normal contact forces F = fn n of pair rows against reference rows, matched by neighbour
+    slot: force_error = sum |dF| / sum |F_ref| over contacts of either, force_error_p95 the 95th
     percentile of |dF| / |F_ref| over the reference's contacts, normal_error_deg the
     force-weighted mean angle between normals where both have a contact, and the contacts
     one has and the other not."""
     import numpy as np
 
-    def force(r):
-        live = np.asarray(r.geo.live)
-        return live, np.where(live[:, None], np.asarray(r.fn)[:, None] * np.asarray(r.geo.normal), 0.0)
+    slots = 1 + max(int(np.max(np.asarray(r.geo.src), initial=0)) for r in (rows, ref))
 
-    la, fa = force(rows)
-    lb, fb = force(ref)
+    def force(r):
+        live, src = np.asarray(r.geo.live), np.asarray(r.geo.src)[np.asarray(r.geo.live)]
+        at = np.zeros(slots, bool)
+        at[src] = True
+        f, n = np.zeros((slots, 3)), np.zeros((slots, 3))
+        n[src] = np.asarray(r.geo.normal)[live]
+        f[src] = np.asarray(r.fn)[live][:, None] * n[src]
+        return at, f, n
+
+    la, fa, normal_a = force(rows)
+    lb, fb, normal_b = force(ref)
     mag = np.linalg.norm(fb, axis=1)
     d = np.linalg.norm(fa - fb, axis=1)
     both = la & lb
-    na, nb = np.asarray(rows.geo.normal)[both], np.asarray(ref.geo.normal)[both]
+    na, nb = normal_a[both], normal_b[both]
     angle = np.degrees(np.arctan2(np.linalg.norm(np.cross(na, nb), axis=1), np.sum(na * nb, 1)))
     return {"force_error": float(d[la | lb].sum() / max(mag.sum(), 1e-300)),
             "force_error_p95": float(np.percentile(d[lb] / mag[lb], 95)) if lb.any() else 0.0,

@@ -177,7 +177,7 @@ def _add_run_parser(sub: "argparse._SubParsersAction") -> None:
     known = [registry.get(name) for name in registry.names()]
 
     def taking(option: str) -> str:
-        return ", ".join(sc.name for sc in known if option in sc.options) or "none"
+        return _taking(registry, option) or "none"
 
     presets = list(dict.fromkeys(p for sc in known for p in sc.presets))
     both = ", ".join(sc.name for sc in known if "both" in sc.backends) or "none"
@@ -200,6 +200,13 @@ def _add_run_parser(sub: "argparse._SubParsersAction") -> None:
     r.add_argument("--steps", type=_positive("--steps"), default=None,
                    help=f"{taking('steps')}: steps to run (default: the preset's)")
     r.add_argument("--dt", type=float, default=None)
+    r.add_argument("--tol", type=float, default=None,
+                   help=f"exact backend ({taking('tol')}): evaluate a pair again only once it "
+                        "has moved tol x its overlap depth since its last evaluation (default 0: "
+                        "every step; 0.05 keeps force errors under 1 %% on dense states)")
+    r.add_argument("--workers", type=_positive("--workers"), default=None,
+                   help=f"exact backend ({taking('workers')}): manifold3d worker processes "
+                        "(default 2)")
     r.add_argument("--seed", type=int, default=0, help=taking("seed"))
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a preset field, e.g. --set duration=0.3 --set side=0.03 (JSON values)")
@@ -353,12 +360,20 @@ def cmd_run(args: argparse.Namespace) -> int:
         takers = ", ".join(n for n in registry.names() if args.backend in registry.get(n).backends)
         raise ValueError(f"--backend {args.backend} is for {takers}; {sc.name} takes "
                          f"{' or '.join(sc.backends)}")
+    for flag in ("tol", "workers"):
+        if getattr(args, flag) is not None and flag not in sc.options:
+            raise ValueError(f"--{flag} is for {_taking(registry, flag)}, not {sc.name}")
     kw = {"n": args.n, "dt": args.dt, **{k: getattr(args, k) for k in sc.options},
           **_overrides(args.set)}
     m = sc.run(args.backend, args.preset, args.out, **kw)
     print(f"{sc.name} ({args.backend}, {args.preset}) -> {args.out}: " + ", ".join(
         f"{k} {m[k]:.4g}" if isinstance(m[k], float) else f"{k} {m[k]}" for k in sc.metrics if k in m))
     return 0
+
+
+def _taking(registry, option: str) -> str:
+    """The registered scenarios that take the `jaxdem run` option `option`."""
+    return ", ".join(n for n in registry.names() if option in registry.get(n).options)
 
 
 def _overrides(items: list[str]) -> dict:

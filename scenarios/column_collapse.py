@@ -123,4 +123,5 @@ register(Scenario(
     metrics={"height": "highest grain top at the end (m)",
              "repose_angle_deg": "angle of a line fitted to the free surface",
              "run_out": "front's travel beyond the removed wall (m)",
-             "cundall": "steps x grains / wall second"}))
+             "cundall": "steps x grains / wall second"},
+    options=("nets", "seed", "tol", "workers")))

@@ -58,12 +58,22 @@ def scenario_nets(cfg: dict, backend: str, nets):
     return nets if nets is not None and not isinstance(nets, str) else load_nets(cfg["nets"])
 
 
+# settings every scenario takes besides its preset's: the box's y extent (packings), and the
+# exact backend's tolerance and worker processes (jaxdem.engine.Simulation)
+ENGINE = ("width", "tol", "workers")
+
+
+def simulation_options(cfg: dict) -> dict:
+    """The Simulation options a run's configuration sets (tolerance, workers)."""
+    return {"tolerance": float(cfg.get("tol", 0.0)), "workers": int(cfg.get("workers", 2))}
+
+
 def config(presets: dict, preset: str, backend: str, nets, **fields) -> dict:
     """A run's configuration: the preset, overrides that are not None, and the run's fields."""
     if preset not in presets:
         raise ValueError(f"unknown preset {preset!r}: use {sorted(presets)}")
     over = {k: v for k, v in fields.pop("overrides", {}).items() if v is not None}
-    unknown = sorted(set(over) - set(presets[preset]) - {"width"})
+    unknown = sorted(set(over) - set(presets[preset]) - set(ENGINE))
     if unknown:
         raise ValueError(f"unknown setting(s) {unknown}: this scenario has {sorted(presets[preset])}")
     cfg = {**presets[preset], **over, "preset": preset, "backend": backend, **fields}

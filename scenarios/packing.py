@@ -15,7 +15,7 @@ from jaxdem import analysis
 from jaxdem.shapes import sand
 
 from .common import MATERIAL, Recorder, config, contact_summary, lattice, plot_force_distribution, plot_rose, \
-    plot_series, presize, random_orientations, scenario_nets, write_metrics
+    plot_series, presize, random_orientations, scenario_nets, simulation_options, write_metrics
 from .registry import Scenario, register
 
 PRESETS = {
@@ -41,7 +41,8 @@ def build(cfg: dict, backend: str, nets=None):
     scene = Scene(gravity=(0, 0, -9.81), mu=cfg["mu"], wall_mu=cfg["wall_mu"], kt=cfg["kt"])
     scene.add_box((0, 0, 0), (side, width, 10 * max(side, width)))
     scene.add_particles(shape, D_EQ, x, random_orientations(cfg["n"], rng))
-    sim = Simulation(scene, dt=cfg["dt"], backend=backend, nets=scenario_nets(cfg, backend, nets))
+    sim = Simulation(scene, dt=cfg["dt"], backend=backend, nets=scenario_nets(cfg, backend, nets),
+                     **simulation_options(cfg))
     presize(sim)
     return sim, [shape]
 
@@ -118,4 +119,5 @@ register(Scenario(
     PRESETS, run,
     metrics={"porosity": "porosity of the assembly, wall to wall, floor to the mean surface",
              "height": "highest grain top (m)",
-             "cundall": "steps x grains / wall second"}))
+             "cundall": "steps x grains / wall second"},
+    options=("nets", "seed", "tol", "workers")))

@@ -23,7 +23,7 @@ from jaxdem.scenes import register_scene
 from jaxdem.shapes import sand
 
 from .common import KT, RHO, Recorder, config, contact_summary, lattice, plot_series, presize, \
-    random_orientations, scenario_nets, write_metrics
+    random_orientations, scenario_nets, simulation_options, write_metrics
 from .registry import Scenario, register
 
 PRESETS = {
@@ -52,7 +52,7 @@ def build(cfg: dict, backend: str, nets=None, **kw):
                   top=True, servo_stress=STRESS, servo_gain=cfg["gain"])
     scene.add_particles(shape, D_EQ, x, random_orientations(cfg["n"], rng))
     sim = Simulation(scene, dt=cfg["dt"], backend=backend, nets=scenario_nets(cfg, backend, nets),
-                     **kw)
+                     **{**simulation_options(cfg), **kw})
     presize(sim)
     return sim, [shape]
 
@@ -176,4 +176,4 @@ register(Scenario(
              "q_over_p_final": "stress ratio over the last tenth of the shear",
              "volumetric_strain_final": "ln(V0 / V) at the end (negative: dilated)",
              "cundall": "steps x grains / wall second"},
-    options=("nets", "seed", "density")))
+    options=("nets", "seed", "density", "tol", "workers")))

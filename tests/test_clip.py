@@ -26,12 +26,12 @@ def test_clipping_matches_manifold3d_trim_by_plane():
 
 
 def test_clipping_only_the_patches_in_the_wall_changes_nothing():
-    """With the (row, surface patch) pairs whose patch's bounding sphere reaches into the wall
-    compacted into a buffer that holds them all, the fields of every live row equal the clip
+    """With the (row, surface patch) pairs whose patch has a corner in the wall compacted into a
+    buffer that holds them all, the fields of every live row equal the clip
     of every triangle; dead rows are empty; the count is those pairs'; a buffer of half the
     need is wrong."""
     shape = sand(400)
-    tri, centre, radius = patches(shape)
+    tri, corners = patches(shape)
     assert sorted(tri[tri.any(2)].reshape(-1, 3).tolist()) == sorted(shape.faces.tolist())
     rng = np.random.default_rng(4)
     n = rng.normal(size=(40, 3))
@@ -41,9 +41,10 @@ def test_clipping_only_the_patches_in_the_wall_changes_nothing():
     with jax.enable_x64(True):
         verts = jnp.asarray(shape.vertices)
         full = jax.vmap(lambda a, b: clip_mesh(verts, shape.faces, a, b))(jnp.asarray(n), jnp.asarray(d))
-        need = int((live[:, None] & (n @ centre.T - d[:, None] + radius >= 0)).sum())
-        assert need < 0.25 * live.sum() * len(tri)  # a few patches of each mesh
-        rows = lambda cap: clip_rows(verts, (tri, centre, radius), jnp.asarray(n),  # noqa: E731
+        height = n @ shape.vertices.T - d[:, None]
+        need = int((live[:, None] & (height[:, corners].max(-1) >= 0)).sum())
+        assert need < 0.1 * live.sum() * len(tri)  # a few patches of each mesh
+        rows = lambda cap: clip_rows(verts, (tri, corners), jnp.asarray(n),  # noqa: E731
                                      jnp.asarray(d), jnp.asarray(live), cap)
         part, short = rows(need), rows(need // 2)
     assert int(part["hit"]) == need and bool(np.asarray(full["flag"])[live].any())
@@ -86,11 +87,11 @@ def test_a_restored_state_deeper_in_the_wall_grows_the_patches_buffer():
         def sim():
             sc = Scene(gravity=(0, 0, 0), damping=0.0, mu=0.0)
             sc.add_particles(shape, 0.01, [[0.0, 0.0, (0.2 - lowest) * 0.01]],
-                             velocities=[[0.0, 0.0, -1.0]])
+                             velocities=[[0.0, 0.0, -10.0]])
             sc.add_wall((0, 0, 0), (0, 0, 1))
             return Simulation(sc, dt=1e-6, backend="exact")
         deep, fresh = sim(), sim()
-        deep.run(2400, chunk=1200, log=lambda *_: None)
+        deep.run(380, chunk=190, log=lambda *_: None)
         with tempfile.TemporaryDirectory() as tmp:
             deep.save(tmp)
             start = fresh.capacity["patches"]
@@ -103,7 +104,7 @@ def test_a_restored_state_deeper_in_the_wall_grows_the_patches_buffer():
 
 
 def test_a_wall_contact_with_more_patches_than_its_buffer_grows_it_and_reruns():
-    """A grain thrown into the floor at 1 m/s: its surface patches in the wall outgrow the
+    """A grain thrown into the floor at 10 m/s: its surface patches in the wall outgrow the
     buffer sized at the start (the grain not yet in the wall), the runner grows the buffer and
     reruns, and the run ends where a run with room for every patch ends."""
     from jaxdem.engine import Scene, Simulation
@@ -114,14 +115,14 @@ def test_a_wall_contact_with_more_patches_than_its_buffer_grows_it_and_reruns():
         def sim(capacity):
             sc = Scene(gravity=(0, 0, 0), damping=0.0, mu=0.0)
             sc.add_particles(shape, 0.01, [[0.0, 0.0, (0.2 - lowest) * 0.01]],
-                             velocities=[[0.0, 0.0, -1.0]])
+                             velocities=[[0.0, 0.0, -10.0]])
             sc.add_wall((0, 0, 0), (0, 0, 1))
             return Simulation(sc, dt=1e-6, backend="exact", capacity=capacity)
         small, ref = sim(None), sim({"patches": 4 * len(patches(shape)[0])})
         start = small.capacity["patches"]  # sized for the grain not yet in the wall
         logs: list[str] = []
-        out = small.run(2400, chunk=1200, log=logs.append)
-        ref.run(2400, chunk=1200, log=lambda *_: None)
+        out = small.run(600, chunk=300, log=logs.append)
+        ref.run(600, chunk=300, log=lambda *_: None)
     assert out["contacts_pb"].max() == 1 and int(np.max(out["need_patches"])) > start
     assert any("buffer overflow (patches)" in m for m in logs)
     np.testing.assert_allclose(np.asarray(small.state.x), np.asarray(ref.state.x), rtol=1e-12)

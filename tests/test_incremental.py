@@ -37,7 +37,7 @@ def _walk(poses, tol):
     kern = IncrementalExact(KINDS, tol, workers=1)
     mem, out = kern.init_memory(1, jnp.float64), []
     for xb, qb in poses:
-        g, stats, mem = kern.rows(None, _batch(xb, qb), {"refresh": 1}, mem)
+        g, stats, mem = kern.rows(None, _batch(xb, qb), {"refresh": 1, "contacts": 1}, mem)
         out.append({"live": bool(g.live[0]), "volume": float(g.volume[0]),
                     "area": float(g.area[0]), "refreshed": int(stats["refreshed"])})
     return out
@@ -98,9 +98,23 @@ def _pile(tol: float, kernel=None) -> Simulation:
         sim.model = replace(sim.model, table=replace(sim.model.table, pair=(kernel,)))
         sim.state = sim.state.replace(
             memory=(kernel.init_memory(sim.state.hist_ij.shape[1], jnp.float64),),
-            stats={**sim.state.stats, "need_refresh": jnp.zeros((), jnp.int32)})
-        sim.capacity = {"refresh": cap}
+            stats={**sim.state.stats, **{f"need_{b}": jnp.zeros((), jnp.int32)
+                                         for b in ("refresh", "contacts")}})
+        sim.capacity = {"refresh": cap, "contacts": cap}
     return sim
+
+
+def _by_slot(g, slots: int) -> dict:
+    """A Geometry's contact fields by neighbour slot (zero where a slot holds no contact)."""
+    live = np.asarray(g.live)
+    src = np.asarray(g.src)[live]
+    out = {"live": np.zeros(slots, bool)}
+    out["live"][src] = True
+    for f in ("volume", "area", "normal", "point"):
+        a = np.asarray(getattr(g, f))
+        out[f] = np.zeros((slots,) + a.shape[1:])
+        out[f][src] = a[live]
+    return out
 
 
 def test_tolerance_zero_is_the_exact_backend():
@@ -117,11 +131,12 @@ def test_tolerance_zero_is_the_exact_backend():
         ev = jax.jit(evaluate, static_argnums=3)
         s1, r1 = ev(exact.model, exact.state, exact.nbrs, exact.caps)
         s2, r2 = ev(inc.model, inc.state, inc.nbrs, inc.caps)
-        g1, g2 = r1["pp"].geo, r2["pp"].geo
-        np.testing.assert_array_equal(np.asarray(g1.live), np.asarray(g2.live))
-        assert int(np.asarray(g1.live).sum()) >= 4
+        slots = exact.state.hist_ij.shape[1]
+        g1, g2 = _by_slot(r1["pp"].geo, slots), _by_slot(r2["pp"].geo, slots)
+        np.testing.assert_array_equal(g1["live"], g2["live"])
+        assert int(g1["live"].sum()) >= 4
         for f in ("volume", "area", "normal", "point"):
-            a, b = np.asarray(getattr(g1, f)), np.asarray(getattr(g2, f))
+            a, b = g1[f], g2[f]
             np.testing.assert_allclose(b, a, rtol=1e-5, atol=1e-5 * np.abs(a).max())
         f1, f2 = np.asarray(s1.force), np.asarray(s2.force)
         np.testing.assert_allclose(f2, f1, atol=1e-5 * np.abs(f1).max())

@@ -13,8 +13,8 @@ small triangle; with two, it is the remaining corner's small triangle. Different
 
 Only triangles with a corner in the half-space contribute, a few dozen of a mesh's hundreds in a
 shallow contact. `clip_rows` clips a batch of planes on surface patches (8 neighbouring
-triangles with a bounding sphere): the (row, patch) pairs of all its rows whose sphere reaches
-into the wall are compacted into one buffer (their count is returned; the caller grows the
+triangles): the (row, patch) pairs of all its rows with a corner in the wall (each vertex's
+depth is one product per row) are compacted into one buffer (their count is returned; the caller grows the
 buffer when it exceeds it), so a shallow contact costs a small part of the mesh.
 """
 
@@ -87,7 +87,8 @@ PATCH = 8  # triangles per surface patch (fastest on the packing's walls: 4, 8, 
 def surface_patches(vertices: np.ndarray, faces: np.ndarray, size: int = PATCH) -> tuple:
     """The mesh's triangles in spatially compact patches of at most `size` (recursive median
     splits of their centroids along the longest extent), padded with a degenerate triangle
-    (adds nothing): (patch triangles (G, size, 3), bounding-sphere centres (G, 3), radii (G,))."""
+    (adds nothing): (patch triangles (G, size, 3), each patch's corner vertices (G, K), padded
+    by repeating one)."""
     cent = vertices[faces].mean(1)
 
     def split(idx: np.ndarray) -> list[np.ndarray]:
@@ -99,30 +100,30 @@ def surface_patches(vertices: np.ndarray, faces: np.ndarray, size: int = PATCH) 
         return split(order[:half]) + split(order[half:])
 
     groups = split(np.arange(len(faces)))
+    corners = [np.unique(faces[g]) for g in groups]
     tri = np.zeros((len(groups), size, 3), np.int64)
-    centre, radius = np.zeros((len(groups), 3)), np.zeros(len(groups))
-    for k, g in enumerate(groups):
+    pad = np.zeros((len(groups), max(len(c) for c in corners)), np.int64)
+    for k, (g, c) in enumerate(zip(groups, corners)):
         tri[k, :len(g)] = faces[g]  # padding rows: (0, 0, 0), a point
-        pts = vertices[np.unique(faces[g])]
-        centre[k] = 0.5 * (pts.min(0) + pts.max(0))
-        radius[k] = np.linalg.norm(pts - centre[k], axis=1).max()
-    return tri, centre, radius
+        pad[k] = c[np.minimum(np.arange(pad.shape[1]), len(c) - 1)]
+    return tri, pad
 
 
 def clip_rows(verts: Array, patches: tuple, normal: Array, dist: Array, live: Array,
               cap: int) -> dict[str, Array]:
     """`clip_mesh` of one mesh against M planes (normal (M, 3), dist (M,)) at once, the live
-    rows only: the (row, surface patch) pairs whose patch's bounding sphere reaches into the
-    wall, over all rows, are compacted into `cap` entries and their triangles clipped there
+    rows only: the (row, surface patch) pairs with a corner in the wall (the others add
+    nothing), over all rows, are compacted into `cap` entries and their triangles clipped there
     (exact while their number, returned as `hit`, is at most cap), then summed per row."""
-    tri, centre, radius = (jnp.asarray(a) for a in patches)
+    tri, corners = (jnp.asarray(a) for a in patches)
     rows, n_patch = normal.shape[0], tri.shape[0]
-    reach = live[:, None] & (normal @ centre.T - dist[:, None] + radius >= 0)  # (M, G)
+    height = normal @ verts.T - dist[:, None]  # (M, V): each vertex's depth into the wall
+    reach = live[:, None] & (jnp.max(height[:, corners], -1) >= 0)  # (M, G)
     (sel,) = jnp.nonzero(reach.reshape(-1), size=cap, fill_value=rows * n_patch)
     ok = sel < rows * n_patch
     r, g = jnp.where(ok, sel // n_patch, 0), jnp.where(ok, sel % n_patch, 0)
     p = verts[tri[g]]  # (cap, size, 3, 3)
-    sf = jnp.einsum("kfcj,kj->kfc", p, normal[r]) - dist[r][:, None, None]
+    sf = height[r[:, None, None], tri[g]]
     sf = jnp.where(ok[:, None, None], sf, -1.0)  # padding: all corners outside, adds nothing
     o = jnp.broadcast_to((dist[r, None] * normal[r])[:, None], p.shape[:2] + (3,))
     vol, av, mom = _clipped(p.reshape(-1, 3, 3), sf.reshape(-1, 3), o.reshape(-1, 3))

@@ -133,6 +133,16 @@ def _slot_rows(unit: dict[str, Array], b: PairBatch) -> Geometry:
                     point, g.get("twist"))
 
 
+def _contact_rows(unit: dict[str, Array], b: PairBatch, cap: int) -> Geometry:
+    """World-frame rows of the slots that are contacts only, compacted into `cap` rows (the
+    law and the force sums then run over the contacts, not every neighbour slot)."""
+    _, at, live = compact(unit["flag"], cap)
+    g = exact.to_world({k: v[at] for k, v in unit.items()}, b.x_a[at], b.q_a[at], b.d_a[at])
+    point = contact_point(g["point"], g["normal"], b.x_a[at], b.x_b[at], b.d_a[at], b.d_b[at])
+    return geometry(at, live & g["flag"], g["volume"], g["area"], g["normal"], point,
+                    g.get("twist"))
+
+
 @kernel("exact")
 @dataclass(frozen=True)
 class ExactPair:
@@ -176,7 +186,7 @@ class IncrementalExact:
     workers: int = 2
     search: float = 0.05
     floor: float = 0.0
-    buffers: tuple[str, ...] = ("refresh",)
+    buffers: tuple[str, ...] = ("refresh", "contacts")
     differentiable: bool = False
     label: str = ""
 
@@ -203,7 +213,10 @@ class IncrementalExact:
         mem = incremental.refreshed(mem, fresh, at, live, rel, q_rel)
         du, dtheta = incremental.pose_change(mem, rel, q_rel)  # zero where just evaluated
         unit = incremental.current(mem, b.mask, due, du, dtheta, gradient=self.tol > 0)
-        return _slot_rows(unit, b), {f"need_{name}": jnp.sum(due), "refreshed": jnp.sum(due)}, mem
+        contacts = buffer_name("contacts", self.label)
+        return _contact_rows(unit, b, caps[contacts]), {
+            f"need_{name}": jnp.sum(due), f"need_{contacts}": jnp.sum(unit["flag"]),
+            "refreshed": jnp.sum(due)}, mem
 
 
 @kernel("hybrid")
@@ -220,7 +233,7 @@ class HybridPair:
     graphdef: Any
     secondary: IncrementalExact
     threshold: float = 0.05
-    buffers: tuple[str, ...] = ("candidates", "refresh")
+    buffers: tuple[str, ...] = ("candidates", "refresh", "contacts")
     differentiable: bool = False
     label: str = ""
 
