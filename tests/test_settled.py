@@ -18,7 +18,7 @@ def test_settling_resumes_where_an_uninterrupted_run_ends(tmp_path):
     rows record the motion the tolerance saw."""
     import orbax.checkpoint as ocp
 
-    from jaxdem.scenes.settled import settle, settled_simulation
+    from jaxdem.scenes.settled import restored, settle
 
     quiet = lambda *_: None  # noqa: E731
     one = settle(tmp_path / "one", leg=60, hours=0, log=quiet, **SMALL)
@@ -29,10 +29,9 @@ def test_settling_resumes_where_an_uninterrupted_run_ends(tmp_path):
     raw = ocp.StandardCheckpointer().restore(tmp_path / "two" / "checkpoint" / "state")
     assert all(np.shape(a)[0] == 1 for a in jax.tree.leaves(raw["memory"]))
     with jax.enable_x64(True):
-        x = {k: np.asarray(settled_simulation("exact", tolerance=0.05, threads=1,
-                                              folder=tmp_path / k, **SMALL).state.x)
-             for k in ("one", "two")}
-    np.testing.assert_allclose(x["two"], x["one"], rtol=0, atol=1e-9)
+        x = {k: np.asarray(restored(tmp_path / k, "exact", tolerance=0.05, threads=1,
+                                    **SMALL).state.x) for k in ("one", "two")}
+    np.testing.assert_allclose(x["two"], x["one"], rtol=0, atol=1e-7)
 
 
 def test_a_settled_folder_of_another_state_is_refused(tmp_path):

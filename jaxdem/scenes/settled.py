@@ -124,8 +124,16 @@ def settled_simulation(backend: str, n: int = 2400, vertices: int = 400, threads
         log(f"settled: settling the packing under exact geometry into {folder} (hours on 2 "
             "cores; resumable)")
         settle(folder, n=n, d_eq=d_eq, side=side, dt=dt, workers=threads, log=log)
+    return restored(folder, backend, n, vertices, threads, dt, nets, d_eq, side, fallback,
+                    tolerance)
+
+
+def restored(folder: Path, backend: str, n: int = 2400, vertices: int = 400, threads: int = 2,
+             dt: float = 1e-5, nets: str | None = None, d_eq: float = 0.01, side: float = 0.1,
+             fallback: str | None = "exact", tolerance: float = 0.0):
+    """A Simulation of `backend` at the last leg's checkpoint in `folder` (at rest or not)."""
     sim = _simulation(backend, n, vertices, threads, dt, nets, d_eq, side, tolerance, fallback)
-    sim.restore(folder / "checkpoint")
+    sim.restore(Path(folder) / "checkpoint")
     return sim
 
 
