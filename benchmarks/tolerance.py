@@ -1,12 +1,12 @@
 #!/usr/bin/env python
-"""The incremental exact trade on the three dense states: for each state (packed, collapse,
+"""The incremental exact trade on the dense states: for each state (packed, settled, collapse,
 triaxial) and backend (exact, hybrid), `jaxdem bench tolerance --json` in a fresh process;
 writes the marked section of docs/BENCHMARKS.md (one table per state) and a plot of force error
 against Cundall number. Results are kept in --json as they come, so an interrupted run
 resumes with the combinations still missing.
 
     python benchmarks/tolerance.py --out docs/BENCHMARKS.md --plot docs/tolerance.png \
-        --json out/tolerance.json [--states packed collapse triaxial] [--backends exact hybrid]
+        --json out/tolerance.json [--states packed settled collapse triaxial] [--backends exact hybrid]
 """
 
 from __future__ import annotations
@@ -23,7 +23,10 @@ from pathlib import Path
 from common import machine, write_section
 
 MARK_BEGIN, MARK_END = "<!-- tolerance:start -->", "<!-- tolerance:end -->"
-STATES = {"packed": "the cached packing of 2400 sand grains (box 0.1 m, d_eq 0.01 m, kn 1e14)",
+STATES = {"packed": "the cached packing of 2400 sand grains (box 0.1 m, d_eq 0.01 m, kn 1e14), "
+                    "at rest under the nets that made it",
+          "settled": "that packing settled again under exact geometry (tolerance 0.05, kt 3e9) "
+                     "until at rest (`jaxdem.scenes.settled`)",
           "collapse": "that packing 0.1 s after its x+ wall opened, flowing out along x",
           "triaxial": "the paper-size dense specimen (2150 grains, kn 1e16, 100 kPa) sheared "
                       "to 3 % axial strain at 0.05 m/s"}
@@ -88,7 +91,7 @@ def plot(results: dict, path: Path, backends: list[str]) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6.4, 4))
-    for state, colour in zip(STATES, ("C0", "C1", "C2")):
+    for state, colour in zip(STATES, ("C0", "C3", "C1", "C2")):
         for backend, marker in zip(backends, ("o", "s")):
             rows = [r for r in results.get(f"{state}/{backend}", []) if r["tol"] > 0]
             if rows:
