@@ -2,10 +2,11 @@
 VTK frames and checkpoints, and the output files (metrics.json, series.npz, series.pvd, PNGs).
 
 A scenario is a sequence of named stages (`Recorder.stage`). After every sample the recorder
-appends the diagnostics to its series; every `checkpoint_every` samples it saves the State
-(orbax) and `progress.json` atomically. Rerunning the same command resumes after the last
-checkpoint: finished stages are skipped (their setup, which only changes walls and materials,
-is applied again) and the current one continues.
+appends the diagnostics to its series; every `checkpoint_every` samples (and after a sample
+that ends CHECKPOINT_SECONDS of wall time since the last) it saves the State (orbax) and
+`progress.json` atomically. Rerunning the same command resumes after the last checkpoint:
+finished stages are skipped (their setup, which only changes walls and materials, is applied
+again) and the current one continues.
 """
 
 from __future__ import annotations
@@ -57,6 +58,8 @@ def scenario_nets(cfg: dict, backend: str, nets):
         return None
     return nets if nets is not None and not isinstance(nets, str) else load_nets(cfg["nets"])
 
+
+CHECKPOINT_SECONDS = 600.0  # a run also checkpoints after a sample this long after its last
 
 # settings every scenario takes besides its preset's: the box's y extent (packings), and the
 # exact backend's tolerance and worker processes (jaxdem.engine.Simulation)
@@ -158,6 +161,7 @@ class Recorder:
         done = self.progress["stages"].get(name, 0)
         if done == 0 and not self.series:
             self.sample(name)  # the initial state
+        saved = time.perf_counter()
         for k in range(done, total):
             t0 = time.perf_counter()
             self.sim.run(self.every, chunk=self.every, log=self.log)
@@ -166,8 +170,11 @@ class Recorder:
             self.progress["steps"] += self.every
             self.progress["stages"][name] = k + 1
             self.sample(name)
-            if self.ckpt_every and (k + 1) % self.ckpt_every == 0 and k + 1 < total:
+            due = (self.ckpt_every and (k + 1) % self.ckpt_every == 0) or \
+                time.perf_counter() - saved > CHECKPOINT_SECONDS  # slow runs: by wall time too
+            if due and k + 1 < total:
                 self.checkpoint()
+                saved = time.perf_counter()
         self.progress["stages"][name] = total
         self.checkpoint()
 
