@@ -83,14 +83,13 @@ def secant(mem: dict, fresh: dict, rel: Array) -> Array:
     return jnp.where(fresh["flag"][:, None], h, 0.0)
 
 
-def due(mem: dict, candidate: Array, moved: Array, tol: float, floor: float = 0.0) -> Array:
-    """Slots to evaluate again: new candidates, contacts moved beyond tol x max(depth, floor),
-    separated pairs moved beyond their gap + tol x floor (all candidates with tol = 0)."""
+def due(mem: dict, candidate: Array, moved: Array, tol: float) -> Array:
+    """Slots to evaluate again: new candidates, contacts moved beyond tol x depth, separated
+    pairs moved as far as their gap (all candidates with tol = 0)."""
     if tol <= 0:
         return candidate
     depth = jnp.where(mem["area"] > 0, 2.0 * mem["volume"] / jnp.maximum(mem["area"], 1e-300), 0.0)
-    stale = jnp.where(mem["flag"], moved > tol * jnp.maximum(depth, floor),
-                      moved >= mem["gap"] + tol * floor)
+    stale = jnp.where(mem["flag"], moved > tol * depth, moved >= mem["gap"])
     return candidate & (~mem["ok"] | stale)
 
 

@@ -185,7 +185,6 @@ class IncrementalExact:
     tol: float
     workers: int = 2
     search: float = 0.05
-    floor: float = 0.0
     buffers: tuple[str, ...] = ("refresh", "contacts")
     differentiable: bool = False
     label: str = ""
@@ -204,8 +203,7 @@ class IncrementalExact:
                             rel.dtype)[b.kind]
         mem = incremental.forget(memory, b.mask)
         du, dtheta = incremental.pose_change(mem, rel, q_rel)
-        due = incremental.due(mem, b.mask, incremental.motion(du, dtheta, reach), self.tol,
-                               self.floor)
+        due = incremental.due(mem, b.mask, incremental.motion(du, dtheta, reach), self.tol)
         name = buffer_name("refresh", self.label)
         _, at, live = compact(due, caps[name])
         fresh = _exact_rows(self.kinds, self.workers, b, at, live, rel, q_rel,
