@@ -115,12 +115,14 @@ def test_the_cli_refuses_a_backend_the_scenario_does_not_take(tmp_path, capsys):
 
 @pytest.mark.parametrize("name, argv, call", [
     ("drop", ["--n", "2", "--steps", "100"], (("neural", "quick"), {"seed": 0, "steps": 100, "n": 2})),
-    ("packing", ["--backend", "exact", "--set", "mu=0.5"],
-     (("exact", "quick"), {"nets": None, "seed": 0, "mu": 0.5})),
+    ("packing", ["--backend", "exact", "--tol", "0.05", "--set", "mu=0.5"],
+     (("exact", "quick"), {"nets": None, "seed": 0, "tol": 0.05, "workers": None, "mu": 0.5})),
     ("column_collapse", ["--nets", "sand", "--seed", "3", "--set", "packing=DIR"],
-     (("neural", "quick"), {"nets": "sand", "seed": 3, "packing": "DIR"})),
-    ("triaxial", ["--preset", "paper", "--density", "loose", "--dt", "2e-5"],
-     (("neural", "paper"), {"nets": None, "seed": 0, "density": "loose", "dt": 2e-5})),
+     (("neural", "quick"), {"nets": "sand", "seed": 3, "tol": None, "workers": None,
+                            "packing": "DIR"})),
+    ("triaxial", ["--preset", "paper", "--density", "loose", "--dt", "2e-5", "--workers", "1"],
+     (("neural", "paper"), {"nets": None, "seed": 0, "density": "loose", "tol": None,
+                            "workers": 1, "dt": 2e-5})),
     ("vertex_sweep", ["--backend", "both", "--set", "repeats=1"], (("both", "quick"), {"repeats": 1})),
 ])
 def test_the_cli_gives_each_scenario_its_own_options(name, argv, call, monkeypatch, tmp_path):

@@ -27,16 +27,19 @@ REST = 2e-3  # m/s: the largest grain speed over a leg below which the state is 
 VERSION = 1
 
 
-def settled_key(n: int, d_eq: float, side: float, dt: float) -> dict:
-    """What a settled state depends on (its folder's name and the check on resume)."""
-    return {"n": n, "d_eq": d_eq, "side": side, "dt": dt, "tol": TOL, "kt": KT, "rest": REST,
-            "packing": os.path.basename(packed_grains(n=n, d_eq=d_eq, side=side)["path"]),
-            "version": VERSION}
+def settled_key(n: int, d_eq: float, side: float, dt: float, nets: str | None = None) -> dict:
+    """What a settled state depends on (its folder's name and the check on resume); `nets`:
+    settled by those nets instead of exact geometry (the same start, another contact model)."""
+    key = {"n": n, "d_eq": d_eq, "side": side, "dt": dt, "tol": TOL, "kt": KT, "rest": REST,
+           "packing": os.path.basename(packed_grains(n=n, d_eq=d_eq, side=side)["path"]),
+           "version": VERSION}
+    return key if nets is None else {**key, "tol": 0.0, "nets": nets}
 
 
-def default_folder(n: int = 2400, d_eq: float = 0.01, side: float = 0.1, dt: float = 1e-5) -> Path:
+def default_folder(n: int = 2400, d_eq: float = 0.01, side: float = 0.1, dt: float = 1e-5,
+                   nets: str | None = None) -> Path:
     """$JAXDEM_CACHE/settled_<hash of settled_key>."""
-    key = json.dumps(settled_key(n, d_eq, side, dt), sort_keys=True)
+    key = json.dumps(settled_key(n, d_eq, side, dt, nets), sort_keys=True)
     return cache_dir() / f"settled_{hashlib.sha1(key.encode()).hexdigest()[:12]}"
 
 
@@ -59,15 +62,16 @@ def _write_json(path: Path, obj: dict) -> None:
 
 def settle(folder: Path, n: int = 2400, d_eq: float = 0.01, side: float = 0.1,
            dt: float = 1e-5, leg: int = 1000, hours: float | None = None, workers: int = 2,
-           log=print) -> dict:
+           nets: str | None = None, log=print) -> dict:
     """Run legs until the state is at rest (or, after at least one leg, `hours` of wall time have
-    passed: the same call resumes); returns progress.json's content ("done": at rest)."""
+    passed: the same call resumes); returns progress.json's content ("done": at rest). `nets`:
+    a nets directory or shipped name to settle with instead of exact geometry."""
     import jax
     import numpy as np
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    key = settled_key(n, d_eq, side, dt)
+    key = settled_key(n, d_eq, side, dt, nets)
     prog = _progress(folder)
     if prog.get("key", key) != key:
         raise ValueError(f"{folder} holds a settled state of {prog['key']}, not {key}: "
@@ -76,7 +80,8 @@ def settle(folder: Path, n: int = 2400, d_eq: float = 0.01, side: float = 0.1,
         return prog
     start = time.perf_counter()
     with jax.enable_x64(True):
-        sim = _simulation("exact", n, 400, workers, dt, None, d_eq, side, TOL)
+        sim = _simulation("exact" if nets is None else "neural", n, 400, workers, dt, nets,
+                          d_eq, side, key["tol"])
         if (folder / "checkpoint" / "sim.json").exists():
             sim.restore(folder / "checkpoint")
             log(f"settled: resumed {folder} at t = {float(sim.state.t):.4f} s")
@@ -88,7 +93,7 @@ def settle(folder: Path, n: int = 2400, d_eq: float = 0.01, side: float = 0.1,
             row = {"t": float(sim.state.t), "step": int(sim.state.step), "seconds": seconds,
                    "cundall": leg * n / seconds, "max_speed": float(np.max(out["max_speed"])),
                    "mean_speed": float(v.mean()),
-                   "refreshed_per_step": float(np.mean(out["refreshed"])),
+                   "refreshed_per_step": float(np.mean(out.get("refreshed", 0))),
                    "candidates_per_step": float(np.mean(out["candidates"])),
                    "contacts_per_grain": float(out["contacts_pp"][-1]) / n}
             prog = {"key": key, "legs": prog["legs"] + [row], "done": row["max_speed"] < REST}
