@@ -26,7 +26,7 @@ MARK_BEGIN, MARK_END = "<!-- tolerance:start -->", "<!-- tolerance:end -->"
 STATES = {"packed": "the cached packing of 2400 sand grains (box 0.1 m, d_eq 0.01 m, kn 1e14), "
                     "at rest under the nets that made it",
           "settled": "that packing settled again under exact geometry (tolerance 0.05, kt 3e9) "
-                     "until at rest (`jaxdem.scenes.settled`)",
+                     "until its mean grain speed fell below 2e-4 m/s (`jaxdem.scenes.settled`)",
           "collapse": "that packing 0.1 s after its x+ wall opened, flowing out along x",
           "triaxial": "the paper-size dense specimen (2150 grains, kn 1e16, 100 kPa) sheared "
                       "to 3 % axial strain at 0.05 m/s"}

@@ -6,7 +6,7 @@ Made in legs, resumable: the packing's grains in a Simulation of the incremental
 (tolerance `TOL`) with the scenarios' material (kt 3e9, so friction is mobilised) run `leg` steps
 at a time; after each leg the checkpoint (State and springs) and progress.json (one row per leg)
 are written atomically into the folder, and the same call resumes after the last leg. The state
-is made once it stays at rest: the largest grain speed over a whole leg below `REST`.
+is made once it is at rest: the mean grain speed at the end of a leg below `REST`.
 """
 
 from __future__ import annotations
@@ -23,14 +23,15 @@ from .registry import register_scene
 
 TOL = 0.05  # the tolerance the state is settled at (force error 0.4 % on the packing)
 KT = 3e9  # the scenarios' tangential stiffness (N/m^3)
-REST = 2e-3  # m/s: the largest grain speed over a leg below which the state is at rest
+REST = 2e-4  # m/s: the mean grain speed below which the state is at rest (a few rattlers at the
+# free surface may still move; the nets' paper-size packing reached 1e-4 m/s)
 VERSION = 1
 
 
 def settled_key(n: int, d_eq: float, side: float, dt: float, nets: str | None = None) -> dict:
     """What a settled state depends on (its folder's name and the check on resume); `nets`:
     settled by those nets instead of exact geometry (the same start, another contact model)."""
-    key = {"n": n, "d_eq": d_eq, "side": side, "dt": dt, "tol": TOL, "kt": KT, "rest": REST,
+    key = {"n": n, "d_eq": d_eq, "side": side, "dt": dt, "tol": TOL, "kt": KT, "rest_mean": REST,
            "packing": os.path.basename(packed_grains(n=n, d_eq=d_eq, side=side)["path"]),
            "version": VERSION}
     return key if nets is None else {**key, "tol": 0.0, "nets": nets}
@@ -96,7 +97,7 @@ def settle(folder: Path, n: int = 2400, d_eq: float = 0.01, side: float = 0.1,
                    "refreshed_per_step": float(np.mean(out.get("refreshed", 0))),
                    "candidates_per_step": float(np.mean(out["candidates"])),
                    "contacts_per_grain": float(out["contacts_pp"][-1]) / n}
-            prog = {"key": key, "legs": prog["legs"] + [row], "done": row["max_speed"] < REST}
+            prog = {"key": key, "legs": prog["legs"] + [row], "done": row["mean_speed"] < REST}
             tmp = folder / ".checkpoint.tmp"
             sim.save(tmp)
             if (folder / "checkpoint").exists():
