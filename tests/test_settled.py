@@ -14,8 +14,8 @@ SMALL = dict(n=60, side=0.04)
 def test_settling_resumes_where_an_uninterrupted_run_ends(tmp_path):
     """Two one-leg calls end where one call of the two legs' length ends (the second restored
     from the first's checkpoint, its memories evaluated afresh: equal to round-off of the
-    tolerance's expansion); a checkpoint keeps one slot of the kernels' memories; the legs'
-    rows record the motion the tolerance saw."""
+    tolerance's expansion); a checkpoint keeps one slot of the kernels' memories, and the
+    restore's evaluation gives them back (its first step needs few Booleans)."""
     import orbax.checkpoint as ocp
 
     from jaxdem.scenes.settled import restored, settle
@@ -32,6 +32,10 @@ def test_settling_resumes_where_an_uninterrupted_run_ends(tmp_path):
         x = {k: np.asarray(restored(tmp_path / k, "exact", tolerance=0.05, threads=1,
                                     **SMALL).state.x) for k in ("one", "two")}
     np.testing.assert_allclose(x["two"], x["one"], rtol=0, atol=1e-7)
+    with jax.enable_x64(True):  # the restore's evaluation is the memory: no Boolean for all
+        first = restored(tmp_path / "two", "exact", tolerance=0.05, threads=1, **SMALL).run(
+            1, chunk=1, log=quiet)
+    assert 0 < first["candidates"][0] and first["refreshed"][0] < 0.5 * first["candidates"][0]
 
 
 def test_a_settled_folder_of_another_state_is_refused(tmp_path):

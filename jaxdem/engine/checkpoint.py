@@ -59,35 +59,36 @@ def restore(sim, path) -> None:
         hist_ij = jnp.asarray(raw["hist_ij"], jnp.int32)
         cold = lambda a: jnp.zeros((hist_ij.shape[1],) + a.shape[1:], a.dtype)  # noqa: E731
         sim.state = sim.state.replace(  # pair springs of the saved neighbour slots; kernel
-            hist_ij=hist_ij,  # memories are caches, restored empty (evaluated afresh)
+            hist_ij=hist_ij,  # memories are caches, not saved (`evaluated` makes them afresh)
             hist_f=jnp.asarray(raw["hist_f"], sim.state.hist_f.dtype),
             memory=jax.tree.map(cold, sim.state.memory), stats=stats, **fields)
         sim.capacity = {k: int(meta["capacity"].get(k, c)) for k, c in sim.capacity.items()}
         if sim.nbrs is not None:
             base = int(sim.allocate_neighbours(sim.state.x, 0).idx.shape[1])
             sim.nbrs = sim.allocate_neighbours(sim.state.x, meta["neighbour_capacity"] - base)
-        sim.rows = stored_rows(sim)
+        sim.state, sim.rows = evaluated(sim)
 
 
-def stored_rows(sim) -> dict:
-    """The contact rows of sim's current state with the springs it stores (its last
-    evaluation's), for a state that did not come out of a step (a restored one); buffers it
-    outgrows are grown."""
+def evaluated(sim) -> tuple:
+    """(state, rows) of sim's current state evaluated afresh, for a state that did not come out
+    of a step (a restored one): the springs as stored, aligned with the neighbour slots; the
+    kernels' memories from this evaluation (so the next step needs no Boolean where nothing
+    moved); rows with the stored springs. Buffers it outgrows are grown."""
     from .runner import _bucket
     from .step import carry_history
 
-    _, rows, need = sim._evaluate_sized(sim.state, sim.capacity)
+    fresh, rows, need = sim._evaluate_sized(sim.state, sim.capacity)
     sim.capacity = {k: c if need[k] <= c else _bucket(int(1.15 * need[k]) + 16)
                     for k, c in sim.capacity.items()}
-    out = dict(rows)
+    out, state = dict(rows), sim.state
     if "pp" in rows:
-        hist = carry_history(sim.state, sim.nbrs.idx, sim.model.n).hist_f
+        state = carry_history(sim.state, sim.nbrs.idx, sim.model.n).replace(memory=fresh.memory)
         r = rows["pp"]
-        out["pp"] = replace(r, ft=jnp.where(r.live[:, None], hist[r.geo.src], 0.0))
+        out["pp"] = replace(r, ft=jnp.where(r.live[:, None], state.hist_f[r.geo.src], 0.0))
     if "pb" in rows:
         r = rows["pb"]
         out["pb"] = replace(r, ft=jnp.where(r.live[:, None], sim.state.hist_w[r.i, r.j], 0.0))
-    return out
+    return state, out
 
 
 def _checked(path: Path, name: str, old: jax.Array, new: np.ndarray) -> jax.Array:
