@@ -262,9 +262,17 @@ class Simulation:
                 where: str) -> bool:
         """The one regrowth rule of run and rollout, applied to a stretch of steps from the
         current state that ended in `final`: True when something was grown and the stretch must
-        be run again. A particle outside the neighbour domain grows the domain, unless `check()`
-        finds a blow-up (it raises: a runaway grain must not size the cell list); an
-        overflowing neighbour list gets n more slots; an outgrown buffer 1.5 x its need."""
+        be run again. An outgrown buffer gets 1.5 x its need (first: rows it dropped may have
+        set grains flying, which is no blow-up of the state); a particle outside the neighbour
+        domain grows the domain, unless `check()` finds a blow-up (it raises: a runaway grain
+        must not size the cell list); an overflowing neighbour list gets n more slots."""
+        over = {b: n for b, n in need.items() if n > self.capacity[b]}
+        for b, n in over.items():
+            self.capacity[b] = _bucket(int(1.5 * n))
+        if over:
+            log(f"buffer overflow ({', '.join(over)}) in {where}: capacities now {self.capacity}, "
+                "rerunning")
+            return True
         if self.nbrs is not None and not self._inside(np.asarray(final.x)):
             check()
             ext = np.concatenate([np.asarray(self.state.x), np.asarray(final.x)])
@@ -278,13 +286,7 @@ class Simulation:
             log(f"neighbour list overflowed in {where}: capacity {cap} -> "
                 f"{int(self.nbrs.idx.shape[1])}, rerunning")
             return True
-        over = {b: n for b, n in need.items() if n > self.capacity[b]}
-        for b, n in over.items():
-            self.capacity[b] = _bucket(int(1.5 * n))
-        if over:
-            log(f"buffer overflow ({', '.join(over)}) in {where}: capacities now {self.capacity}, "
-                "rerunning")
-        return bool(over)
+        return False
 
     def remove_wall(self, k: int) -> None:
         """Take wall k away (e.g. the gate of a column collapse); its contacts end at once."""
