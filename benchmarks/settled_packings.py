@@ -78,7 +78,7 @@ def main() -> int:
         legs = prog["legs"]
         results[model] = {"model": model, **metrics(folder, nets, args.threads),
                           "settle_seconds": sum(r["seconds"] for r in legs),
-                          "settle_steps": legs[-1]["step"]}
+                          "settle_steps": legs[-1]["step"], "at_rest": prog.get("at_rest", True)}
         print(json.dumps(results[model]), flush=True)
         args.json.parent.mkdir(parents=True, exist_ok=True)
         tmp = args.json.with_suffix(".tmp")
@@ -95,14 +95,15 @@ def render(results: dict, command: str) -> str:
              f"Command: `{command}`  ", f"Machine: {machine()}; {dt.date.today()}.", "",
              "Start: the cached packing of 2400 sand grains (0.1 m box, d_eq 0.01 m), settled "
              "again by each model with μ = 0.3, k_t = 3e9, damping 0.7, until the mean grain "
-             "speed is below 2e-4 m/s; contacts from the model that settled it.", "",
+             "speed is below 2e-4 m/s (or, marked *, until t = 1 s: still creeping); contacts from the "
+             "model that settled it.", "",
              "| model | porosity (interior) | contacts per grain | weak / strong | mean / max "
              "speed (m/s) | time to rest (s) | steps, wall seconds |", "|---|---|---|---|---|---|---|"]
     for r in results.values():
         lines.append(f"| {r['model']} | {r['porosity']:.4f} ({r['porosity_interior']:.4f}) | "
                      f"{r['contacts_per_grain']:.2f} | {r['weak_fraction']:.3f} / "
                      f"{r['strong_fraction']:.3f} | {r['speed_mean']:.1e} / {r['speed_max']:.1e} | "
-                     f"{r['t']:.3f} | {r['settle_steps']}, {r['settle_seconds']:.0f} |")
+                     f"{r['t']:.3f}{'' if r.get('at_rest', True) else '*'} | {r['settle_steps']}, {r['settle_seconds']:.0f} |")
     return "\n".join(lines + ["", MARK_END]) + "\n"
 
 

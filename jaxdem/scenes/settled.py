@@ -25,6 +25,7 @@ TOL = 0.05  # the tolerance the state is settled at (force error 0.4 % on the pa
 KT = 3e9  # the scenarios' tangential stiffness (N/m^3)
 REST = 2e-4  # m/s: the mean grain speed below which the state is at rest (a few rattlers at the
 # free surface may still move; the nets' paper-size packing reached 1e-4 m/s)
+T_MAX = 1.0  # s: a state still moving at this time is reported as it is (a model that creeps)
 VERSION = 1
 
 
@@ -64,8 +65,9 @@ def _write_json(path: Path, obj: dict) -> None:
 def settle(folder: Path, n: int = 2400, d_eq: float = 0.01, side: float = 0.1,
            dt: float = 1e-5, leg: int = 1000, hours: float | None = None, workers: int = 2,
            nets: str | None = None, log=print) -> dict:
-    """Run legs until the state is at rest (or, after at least one leg, `hours` of wall time have
-    passed: the same call resumes); returns progress.json's content ("done": at rest). `nets`:
+    """Run legs until the state is at rest or `T_MAX` is reached (or, after at least one leg,
+    `hours` of wall time have passed: the same call resumes); returns progress.json's content
+    ("done": finished, "at_rest": the mean speed fell below `REST`). `nets`:
     a nets directory or shipped name to settle with instead of exact geometry."""
     import jax
     import numpy as np
@@ -97,7 +99,9 @@ def settle(folder: Path, n: int = 2400, d_eq: float = 0.01, side: float = 0.1,
                    "refreshed_per_step": float(np.mean(out.get("refreshed", 0))),
                    "candidates_per_step": float(np.mean(out["candidates"])),
                    "contacts_per_grain": float(out["contacts_pp"][-1]) / n}
-            prog = {"key": key, "legs": prog["legs"] + [row], "done": row["mean_speed"] < REST}
+            at_rest = row["mean_speed"] < REST
+            prog = {"key": key, "legs": prog["legs"] + [row], "at_rest": at_rest,
+                    "done": at_rest or row["t"] >= T_MAX - 0.5 * dt}
             tmp = folder / ".checkpoint.tmp"
             sim.save(tmp)
             if (folder / "checkpoint").exists():
