@@ -180,6 +180,29 @@ def state_scene(state: str, backend: str, tolerance: float = 0.0, n: int = 2400,
                  nets=nets, d_eq=d_eq, side=side, tolerance=tolerance)
 
 
+def fidelity(nets: str = "sand", state: str = "settled", threads: int | None = None) -> dict:
+    """`jaxdem bench fidelity`: the nets (as the scenarios run them: exact geometry only for
+    contacts beyond their training range) against exact geometry on every candidate pair and
+    wall row of one dense state (`state_scene`), by `jaxdem.nets.fidelity.compare`."""
+    import jax
+    import numpy as np
+
+    from .nets.fidelity import compare, pair_candidates, wall_candidates
+
+    threads = threads or len(os.sched_getaffinity(0))
+    with jax.enable_x64(True):
+        ref = state_scene(state, "exact", threads=threads)
+        sim = state_scene(state, "neural", threads=threads, nets=nets)
+        m, s = ref.model, ref.state
+        x, rb = np.asarray(s.x), np.asarray(m.r_bound)
+        cand = {"pp": pair_candidates(x, rb, np.asarray(ref.nbrs.idx), m.n)}
+        if "pb" in ref.rows:
+            cand["pb"] = wall_candidates(x, rb, np.asarray(s.walls.x), np.asarray(m.walls.normal),
+                                         np.asarray(s.walls.on))
+        out = compare(sim.rows, ref.rows, np.asarray(m.d_eq), cand)
+    return {"state": state, "nets": nets, "n": m.n, "t": float(s.t), **out}
+
+
 def tolerance(tols=(0.0, 0.01, 0.02, 0.05, 0.1, 0.2), state: str = "packed",
               backend: str = "exact", n: int = 2400, vertices: int = 400, steps: int = 50,
               threads: int | None = None, d_eq: float = 0.01, side: float = 0.1,

@@ -21,6 +21,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
         return _bench_energy(args)
     if args.what == "tolerance":
         return _bench_tolerance(args)
+    if args.what == "fidelity":
+        return _bench_fidelity(args)
     if args.tol and args.backend not in ("exact", "hybrid"):
         raise ValueError("--tol applies to --backend exact or hybrid (incremental exact geometry)")
     if args.backend == "sphere":
@@ -84,6 +86,35 @@ def _bench_tolerance(args: argparse.Namespace) -> int:
               f"{r['flagged_fraction']:.3f} | {r['force_error']:.2e} | {r['force_error_p95']:.2e} | "
               f"{r['normal_error_deg']:.3f} | {r['missed']} | "
               f"{r.get('energy_drift', float('nan')):.2e} |")
+    return 0
+
+
+def _bench_fidelity(args: argparse.Namespace) -> int:
+    from .bench import fidelity
+
+    if args.backend not in (None, "neural"):
+        raise ValueError("bench fidelity audits the nets against exact geometry: leave out "
+                         "--backend and name the nets with --nets")
+    m = fidelity(nets=args.nets or "sand", state=args.state, threads=args.threads)
+    if args.json:
+        print(json.dumps(m))
+        return 0
+
+    def f(v, digits=3):
+        return "–" if v is None else f"{v:.{digits}f}"
+
+    print(f"{m['nets']} on the {m['state']} state ({m['n']} grains, {m['candidates']} "
+          f"candidates): flag error {m['flag_error']:.4f}, volume error {m['volume_error']:.3f}, "
+          f"force error {m['force_error']:.3f}, normal error {m['normal_error_deg']:.2f} deg "
+          f"(grain pairs {m['pp']['force_error']:.3f}, walls "
+          f"{f(m['pb']['force_error']) if 'pb' in m else '–'})")
+    print("| depth / d_eq | contacts | force share | missed | extra | volume error | force error "
+          "| normal (deg) |")
+    print("|---|---|---|---|---|---|---|---|")
+    for b in m["bands"]:
+        print(f"| {b['depth_from']:g}–{b['depth_to']:g} | {b['contacts']} | {f(b['force_share'])} "
+              f"| {b['missed']} | {b['extra']} | {f(b['volume_error'])} | {f(b['force_error'])} "
+              f"| {f(b['normal_error_deg'], 2)} |")
     return 0
 
 

@@ -119,7 +119,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("b", help="run directory to compare with")
     c.add_argument("--out", required=True, help="directory for compare.md and the PNGs")
     b = sub.add_parser("bench", help="measure speed")
-    b.add_argument("what", choices=["cundall", "gradients", "ensemble", "energy", "tolerance"],
+    b.add_argument("what", choices=["cundall", "gradients", "ensemble", "energy", "tolerance",
+                                      "fidelity"],
                    help="cundall: steps x particles / second on a cached dense packing of sand "
                         "grains; gradients: reverse-mode derivatives of a run against finite "
                         "differences (max_rel_error) and reverse-mode memory per step; "
@@ -127,13 +128,15 @@ def build_parser() -> argparse.ArgumentParser:
                         "(speedup); energy: total energy of an undamped, frictionless "
                         "many-grain collision (energy_drift); tolerance: incremental exact "
                         "geometry per tolerance on a dense state (Cundall number, fraction "
-                        "evaluated, force errors against exact)")
+                        "evaluated, force errors against exact); fidelity: the nets against "
+                        "exact geometry on every candidate of a dense state (flag, volume, force "
+                        "and normal errors, by overlap depth)")
     b.add_argument("--contact", choices=["regressor", "potential", "exact", "hybrid"],
                    default="regressor",
                    help="energy: the pp model (default nets sand-fast or sand-potential)")
     b.add_argument("--state", choices=["packed", "settled", "collapse", "triaxial"],
                    default="packed",
-                   help="cundall, tolerance: the packing at rest under the nets, the same at "
+                   help="cundall, tolerance, fidelity: the packing at rest under the nets, the same at "
                         "rest under exact geometry, its collapse 0.1 s after its x+ wall opened, "
                         "or the paper-size dense triaxial specimen at 3 %% axial strain (each "
                         "made once and cached; settled: hours, resumable)")

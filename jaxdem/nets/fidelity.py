@@ -1,0 +1,124 @@
+"""Fidelity of contact rows against a reference on one state: the nets against manifold3d.
+
+Two evaluations of the same configuration (the nets' rows and exact rows) are matched contact
+by contact (grain pair i < j, or grain and wall) and compared where either has a contact:
+    flag_error    (missed + extra) / candidates (the pairs both models were asked about)
+    volume_error  sum |V - V_ref| / sum V_ref
+    force_error   sum |F - F_ref| / sum F_ref, F = kn V A the normal force's magnitude
+    normal_error  the angle between the normals, weighted by F_ref, where both have a contact
+and the same split by overlap depth 2 V / A (the depth of a shallow lens) in units of the
+grain's d_eq: the reference's depth, or the nets' for a contact only the nets see. Dense
+states at rest are carried by contacts 1-2 % of d_eq deep; a sampler spread over all depths
+says little about those, so the bands are the measure that matters there.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+BANDS = (0.0, 0.005, 0.01, 0.02, 0.05, np.inf)  # overlap depth / d_eq
+
+
+WALL = np.int64(1) << 62  # keys of grain-wall contacts, apart from the grain pairs'
+
+
+def contact_table(rows, d_eq: np.ndarray, pair: bool) -> dict[str, np.ndarray]:
+    """The live rows of one evaluation of one kind as NumPy columns keyed by contact: key
+    (grain pair i < j, or grain and wall), volume, force, normal (i -> j, or grain -> wall)
+    and depth 2 V/A in units of the first grain's d_eq."""
+    live = np.asarray(rows.live)
+    i, j = np.asarray(rows.i)[live], np.asarray(rows.j)[live]
+    normal = np.asarray(rows.geo.normal)[live]
+    if pair:
+        swap = i > j
+        i, j = np.where(swap, j, i), np.where(swap, i, j)
+        normal = np.where(swap[:, None], -normal, normal)
+    vol, area = np.asarray(rows.geo.volume)[live], np.asarray(rows.geo.area)[live]
+    depth = 2.0 * vol / np.maximum(area, 1e-300) / d_eq[i]
+    key = i.astype(np.int64) * (1 << 32) + j.astype(np.int64) + (0 if pair else WALL)
+    return {"key": key, "volume": vol, "force": np.asarray(rows.fn)[live], "normal": normal,
+            "depth": depth}
+
+
+def tables(rows: dict, d_eq: np.ndarray) -> dict[str, dict[str, np.ndarray]]:
+    """`contact_table` of each kind of a Simulation's rows ({"pp": ..., "pb": ...})."""
+    return {kind: contact_table(r, d_eq, kind == "pp") for kind, r in rows.items()}
+
+
+def _joined(parts: list[dict]) -> dict[str, np.ndarray]:
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+def _aligned(a: dict, b: dict) -> tuple[dict, dict, np.ndarray, np.ndarray]:
+    """Both tables on the union of their keys (zeros where one has no contact), and which
+    rows each has."""
+    keys = np.union1d(a["key"], b["key"])
+
+    def spread(t):
+        at = np.searchsorted(keys, t["key"])
+        has = np.zeros(len(keys), bool)
+        has[at] = True
+        out = {k: np.zeros((len(keys),) + v.shape[1:]) for k, v in t.items() if k != "key"}
+        for k in out:
+            out[k][at] = t[k]
+        return out, has
+
+    (ta, ha), (tb, hb) = spread(a), spread(b)
+    return ta, tb, ha, hb
+
+
+def _ratio(num: float, den: float) -> float | None:
+    """num / den, or None where the reference has nothing to compare with."""
+    return float(num / den) if den > 0 else None
+
+
+def _errors(ta: dict, tb: dict, ha: np.ndarray, hb: np.ndarray, sel: np.ndarray) -> dict:
+    both = sel & ha & hb
+    fa, fb = ta["force"], tb["force"]
+    na, nb = ta["normal"][both], tb["normal"][both]
+    angle = np.degrees(np.arctan2(np.linalg.norm(np.cross(na, nb), axis=1), np.sum(na * nb, 1)))
+    return {"contacts": int((sel & hb).sum()), "missed": int((sel & hb & ~ha).sum()),
+            "extra": int((sel & ha & ~hb).sum()),
+            "volume_error": _ratio(np.abs(ta["volume"] - tb["volume"])[sel].sum(),
+                                   tb["volume"][sel].sum()),
+            "force_error": _ratio(np.abs(fa - fb)[sel].sum(), fb[sel].sum()),
+            "normal_error_deg": _ratio(np.sum(angle * fb[both]), fb[both].sum()),
+            "force_share": _ratio(fb[sel].sum(), fb.sum())}
+
+
+def _compared(a: dict, b: dict, candidates: int) -> dict:
+    ta, tb, ha, hb = _aligned(a, b)
+    depth = np.where(hb, tb["depth"], ta["depth"])
+    total = _errors(ta, tb, ha, hb, np.ones(len(depth), bool))
+    bands = [{"depth_from": lo, "depth_to": hi,
+              **_errors(ta, tb, ha, hb, (depth >= lo) & (depth < hi))}
+             for lo, hi in zip(BANDS[:-1], BANDS[1:])]
+    return {"candidates": int(candidates),
+            "flag_error": (total["missed"] + total["extra"]) / max(candidates, 1),
+            **total, "bands": bands}
+
+
+def compare(rows: dict, ref: dict, d_eq: np.ndarray, candidates: dict[str, int]) -> dict:
+    """Rows {"pp", "pb"} of one evaluation against the reference's of the same state (see the
+    module doc): over all contacts, and the same for each kind; `candidates` per kind."""
+    kinds = sorted(set(ref) & set(rows))
+    a, b = tables(rows, d_eq), tables(ref, d_eq)
+    out = _compared(_joined([a[k] for k in kinds]), _joined([b[k] for k in kinds]),
+                    sum(candidates[k] for k in kinds))
+    return {**out, **{k: _compared(a[k], b[k], candidates[k]) for k in kinds}}
+
+
+def pair_candidates(x: np.ndarray, r_bound: np.ndarray, idx: np.ndarray, n: int) -> int:
+    """Grain pairs of the neighbour list whose bounding spheres overlap (each pair once)."""
+    i, j = idx
+    ok = (i < n) & (j < n) & (i < j)
+    i, j = i[ok], j[ok]
+    return int(np.sum(np.linalg.norm(x[j] - x[i], axis=1) < r_bound[i] + r_bound[j]))
+
+
+def wall_candidates(x: np.ndarray, r_bound: np.ndarray, wall_x: np.ndarray,
+                    wall_n: np.ndarray, on: np.ndarray) -> int:
+    """Grain-wall pairs whose bounding sphere reaches a present wall's plane (normals into
+    the domain)."""
+    dist = np.einsum("pwk,wk->pw", x[:, None, :] - wall_x[None], wall_n)
+    return int(np.sum((dist < r_bound[:, None]) & (on[None] > 0)))

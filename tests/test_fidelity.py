@@ -1,0 +1,115 @@
+"""The fidelity audit: contact rows of one state compared contact by contact. A model against
+itself has no error; a known change of the rows (a volume scaled, a contact dropped, a normal
+turned) gives the error it must; the nets against manifold3d on a small pile count the same
+contacts the two evaluations hold."""
+
+from dataclasses import replace
+
+import jax
+import numpy as np
+import pytest
+
+from jaxdem.engine import Scene, Simulation
+from jaxdem.nets.fidelity import BANDS, compare, pair_candidates, wall_candidates
+from jaxdem.rotations import random_quaternions
+from jaxdem.shapes import sand
+
+SHAPE = sand(400)
+
+
+def _pile(backend: str) -> Simulation:
+    """Eight randomly oriented grains on a jittered lattice of 0.95 d_eq resting on a floor:
+    grain pairs and grain-wall rows, some candidates touching and some not."""
+    rng = np.random.default_rng(3)
+    x = np.array([[i, j, k] for i in range(2) for j in range(2) for k in range(2)], float) * 0.0095
+    x += rng.normal(0, 0.0005, x.shape) + np.array([0.01, 0.01, 0.0048])
+    sc = Scene(gravity=(0, 0, -9.81))
+    sc.add_particles(SHAPE, 0.01, x, np.asarray(random_quaternions(rng, 8)))
+    sc.add_wall((0, 0, 0), (0, 0, 1))
+    with jax.enable_x64(True):
+        return Simulation(sc, dt=1e-5, backend=backend, workers=1)
+
+
+@pytest.fixture(scope="module")
+def exact():
+    return _pile("exact")
+
+
+def _candidates(sim) -> dict:
+    m, s = sim.model, sim.state
+    x, rb = np.asarray(s.x), np.asarray(m.r_bound)
+    return {"pp": pair_candidates(x, rb, np.asarray(sim.nbrs.idx), m.n),
+            "pb": wall_candidates(x, rb, np.asarray(s.walls.x), np.asarray(m.walls.normal),
+                                  np.asarray(s.walls.on))}
+
+
+def test_rows_against_themselves_have_no_error(exact):
+    d = np.asarray(exact.model.d_eq)
+    out = compare(exact.rows, exact.rows, d, _candidates(exact))
+    live = {k: int(np.sum(np.asarray(r.live))) for k, r in exact.rows.items()}
+    assert live["pp"] >= 4 and live["pb"] >= 2
+    assert out["contacts"] == live["pp"] + live["pb"] and out["missed"] == out["extra"] == 0
+    assert out["flag_error"] == 0 and out["volume_error"] == 0 and out["force_error"] == 0
+    assert out["normal_error_deg"] < 1e-5
+    assert sum(b["contacts"] for b in out["bands"]) == out["contacts"]
+    assert abs(sum(b["force_share"] or 0 for b in out["bands"]) - 1) < 1e-12
+
+
+def test_a_known_change_gives_its_error(exact):
+    """Volumes 10 % larger, forces with them, one contact dropped, normals turned by 3 deg."""
+    d = np.asarray(exact.model.d_eq)
+    r = exact.rows["pp"]
+    live = np.asarray(r.live)
+    first = np.flatnonzero(live)[0]
+    c, s = np.cos(np.radians(3.0)), np.sin(np.radians(3.0))
+    n = np.where(live[:, None], np.asarray(r.geo.normal), [1.0, 0.0, 0.0])
+    axis = np.cross(n, [0.0, 0.0, 1.0])
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    turned = c * n + s * np.cross(axis, n)  # n rotated by 3 deg about an axis normal to it
+    dropped = live.copy()
+    dropped[first] = False
+    geo = replace(r.geo, live=dropped, volume=1.1 * np.asarray(r.geo.volume), normal=turned)
+    changed = {"pp": replace(r, geo=geo, fn=1.1 * np.asarray(r.fn))}
+    out = compare(changed, {"pp": r}, d, {"pp": 100})
+    vol, fn = np.asarray(r.geo.volume)[live], np.asarray(r.fn)[live]
+    v_first, f_first = np.asarray(r.geo.volume)[first], np.asarray(r.fn)[first]
+    assert out["missed"] == 1 and out["extra"] == 0 and out["flag_error"] == 0.01
+    np.testing.assert_allclose(out["volume_error"],
+                               (0.1 * (vol.sum() - v_first) + v_first) / vol.sum(), rtol=1e-9)
+    np.testing.assert_allclose(out["force_error"],
+                               (0.1 * (fn.sum() - f_first) + f_first) / fn.sum(), rtol=1e-9)
+    np.testing.assert_allclose(out["normal_error_deg"], 3.0, rtol=1e-6)
+    # swapping which grain is first turns the normal around and changes nothing
+    swapped = replace(r, i=r.j, j=r.i, geo=replace(r.geo, normal=-np.asarray(r.geo.normal)))
+    again = compare({"pp": swapped}, {"pp": r}, d, {"pp": 100})
+    assert again["force_error"] == 0 and again["normal_error_deg"] < 1e-5
+
+
+def test_depth_bands_split_the_contacts_by_lens_depth(exact):
+    d = np.asarray(exact.model.d_eq)
+    out = compare(exact.rows, exact.rows, d, _candidates(exact))
+    depth = []
+    for r in exact.rows.values():
+        live = np.asarray(r.live)
+        depth += list(2 * np.asarray(r.geo.volume)[live] / np.asarray(r.geo.area)[live] / 0.01)
+    for b, lo, hi in zip(out["bands"], BANDS[:-1], BANDS[1:]):
+        assert b["contacts"] == sum(lo <= x < hi for x in depth)
+
+
+def test_the_nets_against_exact_on_the_pile(exact):
+    """Every contact either model holds is counted once: contacts = exact's, missed and extra
+    the differences of the two sets of contacts."""
+    neural = _pile("neural")
+    d = np.asarray(exact.model.d_eq)
+    out = compare(neural.rows, exact.rows, d, _candidates(exact))
+
+    def pairs(rows):
+        live = np.asarray(rows.live)
+        i, j = np.asarray(rows.i)[live], np.asarray(rows.j)[live]
+        return set(zip(np.minimum(i, j), np.maximum(i, j)))
+
+    a, b = pairs(neural.rows["pp"]), pairs(exact.rows["pp"])
+    assert out["pp"]["contacts"] == len(b)
+    assert out["pp"]["missed"] == len(b - a) and out["pp"]["extra"] == len(a - b)
+    assert 0 < out["pp"]["force_error"] < 2 and out["pp"]["normal_error_deg"] < 30
+    assert out["candidates"] == out["pp"]["candidates"] + out["pb"]["candidates"] >= len(a | b)
