@@ -23,6 +23,7 @@ from common import machine, write_section
 
 MARK_BEGIN, MARK_END = "<!-- settled_packings:start -->", "<!-- settled_packings:end -->"
 D_EQ, SIDE, N = 0.01, 0.1, 2400
+PAPER = (("NetDEM", "0.452", "0.354", "0.638"), ("GeoDEM", "0.445", "0.347", "0.645"))  # Sec. 4.1
 
 
 def metrics(folder: Path, nets: str | None, threads: int) -> dict:
@@ -99,6 +100,9 @@ def render(results: dict, command: str) -> str:
              "model that settled it.", "",
              "| model | porosity (interior) | contacts per grain | weak / strong | mean / max "
              "speed (m/s) | time to rest (s) | steps, wall seconds |", "|---|---|---|---|---|---|---|"]
+    for name, phi, weak, strong in PAPER:
+        lines.append(f"| paper, {name} (deposition, 0.1 m box) | {phi} (–) | – | {weak} / {strong} "
+                     "| – | – | – |")
     for r in results.values():
         lines.append(f"| {r['model']} | {r['porosity']:.4f} ({r['porosity_interior']:.4f}) | "
                      f"{r['contacts_per_grain']:.2f} | {r['weak_fraction']:.3f} / "
