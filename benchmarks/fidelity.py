@@ -1,0 +1,103 @@
+#!/usr/bin/env python
+"""The nets against manifold3d where dense states live: `jaxdem bench fidelity --json` for each
+net and state in a fresh process; writes the marked section of docs/BENCHMARKS.md (the totals
+per net and state, and the depth bands of each). Results are kept in --json as they come, so
+an interrupted run resumes with the combinations still missing.
+
+    python benchmarks/fidelity.py --json out/fidelity.json --out docs/BENCHMARKS.md \
+        [--nets sand sand-fast sand-potential] [--states packed settled collapse triaxial]
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import os
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+from common import machine, write_section
+
+MARK_BEGIN, MARK_END = "<!-- fidelity:start -->", "<!-- fidelity:end -->"
+STATES = {"packed": "the cached packing of 2400 grains at rest under the nets that made it",
+          "settled": "that packing at rest under exact geometry (`jaxdem.scenes.settled`)",
+          "collapse": "that packing flowing out of its opened box, 0.1 s after the gate opened",
+          "triaxial": "the paper-size dense specimen sheared to 3 % axial strain"}
+
+
+def run(nets: str, state: str, threads: int) -> dict:
+    cmd = ["-m", "jaxdem.cli", "bench", "fidelity", "--nets", nets, "--state", state,
+           "--threads", str(threads), "--json"]
+    out = subprocess.run([sys.executable, *cmd], capture_output=True, text=True)
+    if out.returncode:
+        raise RuntimeError(f"{shlex.join(cmd)} failed:\n{out.stderr[-3000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _f(v, digits: int = 3) -> str:
+    return "–" if v is None else f"{v:.{digits}f}"
+
+
+def render(results: dict, command: str) -> str:
+    lines = [MARK_BEGIN, "## The nets against exact geometry on dense states", "",
+             f"Command: `{command}`  ", f"Machine: {machine()}; {dt.date.today()}.", "",
+             "Every candidate pair (bounding spheres overlapping) and wall row of the state, "
+             "evaluated by the nets as the scenarios run them and by manifold3d (walls: mesh "
+             "clipping), matched contact by contact (`jaxdem/nets/fidelity.py`). Flag error: "
+             "contacts one has and the other not, per candidate; volume and force errors: "
+             "Σ|ΔV|/ΣV and Σ|ΔF|/ΣF (F = kn V A) over the contacts of either; normal error: "
+             "force-weighted mean angle. States:", ""]
+    lines += [f"- {k}: {v}" for k, v in STATES.items() if any(r["state"] == k
+                                                            for r in results.values())]
+    lines += ["", "| nets | state | candidates | flag error | volume error | force error | "
+                  "grain pairs / walls force error | normal error (deg) |",
+              "|---|---|---|---|---|---|---|---|"]
+    for r in results.values():
+        walls = _f(r["pb"]["force_error"]) if "pb" in r else "–"
+        lines.append(f"| {r['nets']} | {r['state']} | {r['candidates']} | {r['flag_error']:.4f} | "
+                     f"{_f(r['volume_error'])} | **{_f(r['force_error'])}** | "
+                     f"{_f(r['pp']['force_error'])} / {walls} | {_f(r['normal_error_deg'], 2)} |")
+    bands = next(iter(results.values()))["bands"]
+    lines += ["", "By overlap depth 2V/A in units of d_eq (the exact contact's, or the nets' where "
+                  "only they see one); force share: the band's part of the exact force:", "",
+              "| nets | state | " + " | ".join(f"{b['depth_from']:g}–{b['depth_to']:g}"
+                                               for b in bands) + " |",
+              "|---|---|" + "---|" * len(bands)]
+    for r in results.values():
+        cells = [f"{_f(b['force_error'], 2)} ({_f(b['force_share'], 2)})" for b in r["bands"]]
+        lines.append(f"| {r['nets']} | {r['state']} | " + " | ".join(cells) + " |")
+    lines += ["", "Cells: force error (force share).", "", MARK_END]
+    return "\n".join(lines) + "\n"
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--nets", nargs="+", default=["sand", "sand-fast", "sand-potential"])
+    ap.add_argument("--states", nargs="+", default=["packed", "settled"], choices=list(STATES))
+    ap.add_argument("--threads", type=int, default=len(os.sched_getaffinity(0)))
+    ap.add_argument("--json", type=Path, required=True, help="results so far (resumed from)")
+    ap.add_argument("--out", type=Path, help="markdown file to write the section into")
+    args = ap.parse_args()
+    results = json.loads(args.json.read_text()) if args.json.exists() else {}
+    for state in args.states:
+        for nets in args.nets:
+            key = f"{nets}/{state}"
+            if key not in results:
+                results[key] = run(nets, state, args.threads)
+                print(json.dumps({k: v for k, v in results[key].items() if k != "bands"}),
+                      flush=True)
+                args.json.parent.mkdir(parents=True, exist_ok=True)
+                tmp = args.json.with_suffix(".tmp")
+                tmp.write_text(json.dumps(results, indent=1))
+                os.replace(tmp, args.json)
+    if args.out:
+        write_section(args.out, render(results, "python " + shlex.join(sys.argv)), MARK_BEGIN,
+                      MARK_END)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
