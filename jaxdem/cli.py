@@ -74,6 +74,10 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--workers", type=_positive("--workers"), default=None,
                    help="worker processes (default: all cores)")
     d.add_argument("--shard-size", type=_positive("--shard-size"), default=5000)
+    d.add_argument("--sampler", choices=["paper", "shallow"], default="paper",
+                   help="paper: centre distance uniform between the inner- and bounding-sphere "
+                        "tangencies (Sec. 2.5); shallow: near misses and contacts 0-5 %% of d_eq "
+                        "deep, an equal share per depth band (where dense states live)")
     d.add_argument("--guide", default=None,
                    help="nets of this shape: keep only poses their classifier is unsure about "
                         "(boundary-guided training data; never use such a set for testing)")
@@ -335,7 +339,7 @@ def cmd_dataset(args: argparse.Namespace) -> int:
     summary = generate_dataset(shape, args.kind, args.samples, args.seed, args.out,
                                workers=args.workers, shard_size=args.shard_size,
                                progress=not args.quiet, guide=guide, band=args.band,
-                               shape_b=shape_b, scale_b=args.scale_b)
+                               shape_b=shape_b, scale_b=args.scale_b, sampler=args.sampler)
     if args.plot:
         summary["plot"] = str(plot_dataset(load_dataset(args.out), args.plot))
     if args.json:

@@ -31,7 +31,9 @@ from numpy.typing import NDArray
 
 from ..geometry.exact import FIELDS, _kernel, _pose_matrices, default_workers, mp_context
 from ..shapes import Shape
-from .sampling import INPUTS, KINDS, SAMPLER_VERSION, pb_bounds, pp_bounds, sample_pb, sample_pp, shard_rng
+from .sampling import (INPUTS, KINDS, SAMPLER_VERSION, SHALLOW_BANDS, SHALLOW_VERSION,
+                       depth_strata, pb_bounds, pp_bounds, sample_pb, sample_pb_window, sample_pp,
+                       sample_pp_window, shard_rng)
 
 OUTPUT_COLUMNS = {
     "flag": ["flag"], "volume": ["volume"], "area": ["area"],
@@ -100,12 +102,47 @@ def guided_inputs(guide, kind: str, seed: int, index: int, n: int, bounds, band:
                      f"the band (now {band}) or use the paper's sampler")
 
 
+def shallow_shard(shape: Shape, shape_b: Shape | None, scale_b: float, kind: str, seed: int,
+                  index: int, n: int, bounds, rounds: int = 100) -> tuple[NDArray, dict]:
+    """(inputs, outputs) of n poses of the shallow sampler for shard `index`: candidates near
+    touch (`sampling.sample_pp_window`, `sample_pb_window`) labelled by manifold3d, kept in
+    drawing order until each stratum (misses, then each depth band) holds its equal share."""
+    rng = shard_rng(seed, kind, index)
+    strata = len(SHALLOW_BANDS) + 1
+    quota = np.full(strata, n // strata) + (np.arange(strata) < n % strata)
+    kept_in, kept_out = [], []
+    for _ in range(rounds):
+        if kind == "pb":
+            x = sample_pb_window(rng, 2 * n, shape.vertices, bounds[1])
+        else:
+            x = sample_pp_window(rng, 2 * n, shape.vertices, scale_b * (shape_b or shape).vertices,
+                                 bounds[1])
+        out = compute_outputs(shape, kind, x, shape_b, scale_b)
+        k = depth_strata(out["flag"], out["volume"], out["area"])
+        take = np.zeros(len(x), bool)
+        for j in range(strata):
+            at = np.flatnonzero(k == j)[:quota[j]]
+            take[at], quota[j] = True, quota[j] - len(at)
+        kept_in.append(x[take])
+        kept_out.append({f: v[take] for f, v in out.items()})
+        if not quota.any():
+            return np.concatenate(kept_in), {f: np.concatenate([o[f] for o in kept_out])
+                                             for f in FIELDS}
+    raise ValueError(f"the shallow sampler filled only {n - quota.sum()} of {n} poses in "
+                     f"{rounds} rounds (short of {quota.tolist()} per stratum): this shape's "
+                     "contacts rarely reach those depths near touch; use the paper sampler")
+
+
 def _make_shard(job: tuple) -> tuple[int, int, int]:
-    """Worker: compute and atomically write shard `index`; returns (index, n, contacts)."""
-    shape, shape_b, scale_b, kind, seed, index, n, bounds, out, inputs = job
-    if inputs is None:
-        inputs = _paper_inputs(kind, seed, index, n, bounds)
-    outputs = compute_outputs(shape, kind, inputs, shape_b, scale_b)
+    """Worker: compute and atomically write shard `index`; returns (index, n, contacts).
+    `source`: None (the paper's sampler), the poses to label (guided), or "shallow" (the
+    shallow sampler, which labels as it selects)."""
+    shape, shape_b, scale_b, kind, seed, index, n, bounds, out, source = job
+    if isinstance(source, str):
+        inputs, outputs = shallow_shard(shape, shape_b, scale_b, kind, seed, index, n, bounds)
+    else:
+        inputs = _paper_inputs(kind, seed, index, n, bounds) if source is None else source
+        outputs = compute_outputs(shape, kind, inputs, shape_b, scale_b)
     _atomic_write(shard_path(Path(out), index),
                   lambda fh: np.savez(fh, inputs=inputs, **outputs))
     return index, n, int(outputs["flag"].sum())
@@ -120,12 +157,15 @@ def _shard_ok(path: Path, n: int) -> bool:
 
 
 def _meta(shape: Shape, kind: str, samples: int, seed: int, shard_size: int,
-          guide: dict | None, shape_b: Shape | None = None, scale_b: float = 1.0) -> dict[str, Any]:
+          guide: dict | None, shape_b: Shape | None = None, scale_b: float = 1.0,
+          sampler: str = "paper") -> dict[str, Any]:
     bounds = pp_bounds(shape, shape_b, scale_b) if kind == "pp" else pb_bounds(shape)
+    version = SHALLOW_VERSION if sampler == "shallow" else \
+        SAMPLER_VERSION if guide is None else GUIDED_VERSION
     return {
         "format": "jaxdem-contact-dataset/1", "kind": kind, "seed": int(seed),
         "samples": int(samples), "shard_size": int(shard_size),
-        "sampler_version": SAMPLER_VERSION if guide is None else GUIDED_VERSION, "guide": guide,
+        "sampler_version": version, "guide": guide,
         "shape_hash": shape.hash, "n_vertices": shape.n_vertices, "shape": shape.describe(),
         "input_names": INPUTS[kind], "output_names": OUTPUT_COLUMNS, "bounds": list(bounds),
         "frame": "object particle canonical frame, unit size (d_eq = 1)",
@@ -151,15 +191,23 @@ def _stored(path: Path, shape: Shape) -> Shape:
 def generate_dataset(shape: Shape, kind: str, samples: int, seed: int, out: str | Path,
                      workers: int | None = None, shard_size: int = 5000,
                      progress: bool = True, guide=None, band: float = 0.02,
-                     shape_b: Shape | None = None, scale_b: float = 1.0) -> dict[str, Any]:
+                     shape_b: Shape | None = None, scale_b: float = 1.0,
+                     sampler: str = "paper") -> dict[str, Any]:
     """Make (or resume) a dataset; returns a summary (contact fraction, ranges, samples/s).
 
+    `sampler`: "paper" (Sec. 2.5) or "shallow" (near misses and contacts stratified by lens
+    depth, `sampling.SHALLOW_BANDS`: where dense states live).
     `guide`: ContactNets of this pair; keep only poses its classifier is unsure about.
     `shape_b`, `scale_b`: pp between two species, the cue B of shape_b (default a copy of A) at
     size d_B / d_A = scale_b; poses stay in A's unit frame.
     """
     if kind not in KINDS:
         raise ValueError(f"unknown kind {kind!r}: use 'pp' (particle-particle) or 'pb' (boundary)")
+    if sampler not in ("paper", "shallow"):
+        raise ValueError(f"unknown sampler {sampler!r}: use 'paper' or 'shallow'")
+    if sampler == "shallow" and guide is not None:
+        raise ValueError("a guide selects among the paper sampler's poses: leave it out with "
+                         "the shallow sampler")
     if samples <= 0 or shard_size <= 0:
         raise ValueError(f"samples ({samples}) and shard size ({shard_size}) must be positive")
     if not scale_b > 0:
@@ -178,7 +226,7 @@ def generate_dataset(shape: Shape, kind: str, samples: int, seed: int, out: str 
         # differ by rounding noise, see Shape.same_mesh)
         shape = _stored(out / "shape.npz", shape)
         shape_b = None if shape_b is None else _stored(out / "shape_b.npz", shape_b)
-    meta = _meta(shape, kind, samples, seed, shard_size, guide_id, shape_b, scale_b)
+    meta = _meta(shape, kind, samples, seed, shard_size, guide_id, shape_b, scale_b, sampler)
     if old.exists():
         prev = {"shape_b_hash": None, "scale_b": 1.0, **json.loads(old.read_text())}
         diff = [k for k in _IDENTITY_KEYS if prev.get(k) != meta[k]]
@@ -198,9 +246,14 @@ def generate_dataset(shape: Shape, kind: str, samples: int, seed: int, out: str 
     for extra in sorted(out.glob("shard_*.npz"))[len(sizes):]:
         extra.unlink()  # the dataset was made larger before
     done = samples - sum(n for _, n in todo)
+    def source(i: int, n: int):
+        if sampler == "shallow":
+            return "shallow"
+        return None if guide is None else guided_inputs(guide, kind, seed, i, n, meta["bounds"],
+                                                        band)
+
     jobs = [(shape, shape_b, float(scale_b), kind, seed, i, n, meta["bounds"], str(out),
-             None if guide is None else guided_inputs(guide, kind, seed, i, n, meta["bounds"], band))
-            for i, n in todo]
+             source(i, n)) for i, n in todo]
     w = max(1, min(default_workers() if workers is None else int(workers), len(jobs)))
     t0 = time.perf_counter()
     _run_jobs(jobs, w, samples, done, progress)
