@@ -180,10 +180,12 @@ def state_scene(state: str, backend: str, tolerance: float = 0.0, n: int = 2400,
                  nets=nets, d_eq=d_eq, side=side, tolerance=tolerance)
 
 
-def fidelity(nets: str = "sand", state: str = "settled", threads: int | None = None) -> dict:
+def fidelity(nets: str = "sand", state: str = "settled", threads: int | None = None,
+             n: int = 2400, d_eq: float = 0.01, side: float = 0.1) -> dict:
     """`jaxdem bench fidelity`: the nets (as the scenarios run them: exact geometry only for
     contacts beyond their training range) against exact geometry on every candidate pair and
-    wall row of one dense state (`state_scene`), by `jaxdem.nets.fidelity.compare`."""
+    wall row of one dense state (`state_scene`; n, d_eq, side: its packing's), by
+    `jaxdem.nets.fidelity.compare`."""
     import jax
     import numpy as np
 
@@ -191,8 +193,9 @@ def fidelity(nets: str = "sand", state: str = "settled", threads: int | None = N
 
     threads = threads or len(os.sched_getaffinity(0))
     with jax.enable_x64(True):
-        ref = state_scene(state, "exact", threads=threads)
-        sim = state_scene(state, "neural", threads=threads, nets=nets)
+        kw = dict(threads=threads, n=n, d_eq=d_eq, side=side)
+        ref = state_scene(state, "exact", **kw)
+        sim = state_scene(state, "neural", nets=nets, **kw)
         m, s = ref.model, ref.state
         x, rb = np.asarray(s.x), np.asarray(m.r_bound)
         cand = {"pp": pair_candidates(x, rb, np.asarray(ref.nbrs.idx), m.n)}

@@ -95,7 +95,8 @@ def _bench_fidelity(args: argparse.Namespace) -> int:
     if args.backend not in (None, "neural"):
         raise ValueError("bench fidelity audits the nets against exact geometry: leave out "
                          "--backend and name the nets with --nets")
-    m = fidelity(nets=args.nets or "sand", state=args.state, threads=args.threads)
+    m = fidelity(nets=args.nets or "sand", state=args.state, threads=args.threads, n=args.n,
+                 d_eq=args.d_eq, side=args.side)
     if args.json:
         print(json.dumps(m))
         return 0

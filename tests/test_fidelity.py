@@ -113,3 +113,20 @@ def test_the_nets_against_exact_on_the_pile(exact):
     assert out["pp"]["missed"] == len(b - a) and out["pp"]["extra"] == len(a - b)
     assert 0 < out["pp"]["force_error"] < 2 and out["pp"]["normal_error_deg"] < 30
     assert out["candidates"] == out["pp"]["candidates"] + out["pb"]["candidates"] >= len(a | b)
+
+
+def test_cli_bench_fidelity_on_the_packed_state(capsys):
+    """`jaxdem bench fidelity --json` on the small cached packing: every candidate is counted
+    once, the bands add up to the totals, and the nets err (they are not exact)."""
+    import json
+
+    from jaxdem.cli import main
+
+    assert main(["bench", "fidelity", "--nets", "sand-fast", "--state", "packed", "--n", "60",
+                 "--side", "0.04", "--json"]) == 0
+    m = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert m["state"] == "packed" and m["n"] == 60 and m["contacts"] > 50
+    assert m["candidates"] == m["pp"]["candidates"] + m["pb"]["candidates"]
+    assert m["contacts"] == m["pp"]["contacts"] + m["pb"]["contacts"]
+    assert sum(b["contacts"] for b in m["bands"]) == m["contacts"]
+    assert 0 < m["flag_error"] < 0.2 and 0.01 < m["force_error"] < 2
