@@ -96,7 +96,7 @@ def render(results: dict, command: str) -> str:
              f"Command: `{command}`  ", f"Machine: {machine()}; {dt.date.today()}.", "",
              "Start: the cached packing of 2400 sand grains (0.1 m box, d_eq 0.01 m), settled "
              "again by each model with μ = 0.3, k_t = 3e9, damping 0.7, until the mean grain "
-             "speed is below 2e-4 m/s (or, marked *, until t = 0.5 s: still creeping); contacts from the "
+             "speed is below 2e-4 m/s (or, marked *, until t = 0.41 s, the time exact geometry took: still creeping); contacts from the "
              "model that settled it.", "",
              "| model | porosity (interior) | contacts per grain | weak / strong | mean / max "
              "speed (m/s) | time to rest (s) | steps, wall seconds |", "|---|---|---|---|---|---|---|"]

@@ -25,8 +25,8 @@ TOL = 0.05  # the tolerance the state is settled at (force error 0.4 % on the pa
 KT = 3e9  # the scenarios' tangential stiffness (N/m^3)
 REST = 2e-4  # m/s: the mean grain speed below which the state is at rest (a few rattlers at the
 # free surface may still move; the nets' paper-size packing reached 1e-4 m/s)
-T_MAX = 0.5  # s: a state still moving at this time is reported as it is (a model that creeps;
-# exact geometry came to rest from this start in 0.41 s)
+T_MAX = 0.41  # s: a state still moving at this time, the time exact geometry took to come to
+# rest from this start, is reported as it is (a model that creeps)
 VERSION = 1
 
 
