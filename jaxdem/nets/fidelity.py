@@ -17,8 +17,6 @@ from __future__ import annotations
 import numpy as np
 
 BANDS = (0.0, 0.005, 0.01, 0.02, 0.05, np.inf)  # overlap depth / d_eq
-
-
 WALL = np.int64(1) << 62  # keys of grain-wall contacts, apart from the grain pairs'
 
 
@@ -109,11 +107,13 @@ def compare(rows: dict, ref: dict, d_eq: np.ndarray, candidates: dict[str, int])
 
 
 def pair_candidates(x: np.ndarray, r_bound: np.ndarray, idx: np.ndarray, n: int) -> int:
-    """Grain pairs of the neighbour list whose bounding spheres overlap (each pair once)."""
+    """Grain pairs of the neighbour list whose bounding spheres overlap (each pair once,
+    whichever way round the list holds it)."""
     i, j = idx
-    ok = (i < n) & (j < n) & (i < j)
-    i, j = i[ok], j[ok]
-    return int(np.sum(np.linalg.norm(x[j] - x[i], axis=1) < r_bound[i] + r_bound[j]))
+    ok = (i < n) & (j < n) & (i != j)
+    i, j = np.minimum(i[ok], j[ok]), np.maximum(i[ok], j[ok])
+    near = np.linalg.norm(x[j] - x[i], axis=1) < r_bound[i] + r_bound[j]
+    return len(np.unique(i[near].astype(np.int64) * n + j[near]))
 
 
 def wall_candidates(x: np.ndarray, r_bound: np.ndarray, wall_x: np.ndarray,
