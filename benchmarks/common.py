@@ -1,7 +1,11 @@
-"""Helpers shared by the benchmark scripts: machine description and marked-section writing."""
+"""Helpers shared by the benchmark scripts: machine description, marked-section writing and
+results kept as they come."""
 
 from __future__ import annotations
 
+import datetime as dt
+import json
+import os
 import platform
 import re
 from pathlib import Path
@@ -29,3 +33,17 @@ def write_section(path: Path, section: str, begin: str, end: str) -> None:
     else:
         text = text.rstrip("\n") + "\n\n" + section
     path.write_text(text)
+
+
+def heading(begin: str, title: str, command: str) -> list[str]:
+    """The first lines of a marked section: its marker, title, command, machine and date."""
+    return [begin, title, "", f"Command: `{command}`  ",
+            f"Machine: {machine()}; {dt.date.today()}.", ""]
+
+
+def save_json(path: Path, obj) -> None:
+    """Write `obj` to `path` atomically (an interrupted run keeps the last complete file)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(obj, indent=1))
+    os.replace(tmp, path)

@@ -11,7 +11,6 @@ an interrupted run resumes with the combinations still missing.
 from __future__ import annotations
 
 import argparse
-import datetime as dt
 import json
 import os
 import shlex
@@ -19,7 +18,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from common import machine, write_section
+from common import heading, save_json, write_section
 
 MARK_BEGIN, MARK_END = "<!-- fidelity:start -->", "<!-- fidelity:end -->"
 STATES = {"packed": "the cached packing of 2400 grains at rest under the nets that made it",
@@ -42,8 +41,7 @@ def _f(v, digits: int = 3) -> str:
 
 
 def render(results: dict, command: str) -> str:
-    lines = [MARK_BEGIN, "## The nets against exact geometry on dense states", "",
-             f"Command: `{command}`  ", f"Machine: {machine()}; {dt.date.today()}.", "",
+    lines = heading(MARK_BEGIN, "## The nets against exact geometry on dense states", command) + [
              "Every candidate pair (bounding spheres overlapping) and wall row of the state, "
              "evaluated by the nets as the scenarios run them and by manifold3d (walls: mesh "
              "clipping), matched contact by contact (`jaxdem/nets/fidelity.py`). Flag error: "
@@ -89,10 +87,7 @@ def main() -> int:
                 results[key] = run(nets, state, args.threads)
                 print(json.dumps({k: v for k, v in results[key].items() if k != "bands"}),
                       flush=True)
-                args.json.parent.mkdir(parents=True, exist_ok=True)
-                tmp = args.json.with_suffix(".tmp")
-                tmp.write_text(json.dumps(results, indent=1))
-                os.replace(tmp, args.json)
+                save_json(args.json, results)
     if args.out:
         write_section(args.out, render(results, "python " + shlex.join(sys.argv)), MARK_BEGIN,
                       MARK_END)

@@ -12,14 +12,13 @@ one JSON row per model and, with --out, writes the marked section of docs/REPROD
 from __future__ import annotations
 
 import argparse
-import datetime as dt
 import json
 import os
 import shlex
 import sys
 from pathlib import Path
 
-from common import machine, write_section
+from common import heading, save_json, write_section
 
 MARK_BEGIN, MARK_END = "<!-- settled_packings:start -->", "<!-- settled_packings:end -->"
 D_EQ, SIDE, N = 0.01, 0.1, 2400
@@ -81,10 +80,7 @@ def main() -> int:
                           "settle_seconds": sum(r["seconds"] for r in legs),
                           "settle_steps": legs[-1]["step"], "at_rest": prog.get("at_rest", True)}
         print(json.dumps(results[model]), flush=True)
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        tmp = args.json.with_suffix(".tmp")
-        tmp.write_text(json.dumps(results, indent=1))
-        os.replace(tmp, args.json)
+        save_json(args.json, results)
     if args.out and results:
         write_section(args.out, render(results, "python " + shlex.join(sys.argv)), MARK_BEGIN,
                       MARK_END)
@@ -92,8 +88,8 @@ def main() -> int:
 
 
 def render(results: dict, command: str) -> str:
-    lines = [MARK_BEGIN, "### The packing at rest under each contact model, from one start", "",
-             f"Command: `{command}`  ", f"Machine: {machine()}; {dt.date.today()}.", "",
+    lines = heading(MARK_BEGIN, "### The packing at rest under each contact model, from one start",
+                    command) + [
              "Start: the cached packing of 2400 sand grains (0.1 m box, d_eq 0.01 m), settled "
              "again by each model with μ = 0.3, k_t = 3e9, damping 0.7, until the mean grain "
              "speed is below 2e-4 m/s (or, marked *, until t = 0.41 s, the time exact geometry took: still creeping); contacts from the "
