@@ -104,6 +104,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--activation", choices=["relu", "tanh", "silu", "gelu", "softplus"], default="silu")
     t.add_argument("--huber-delta", type=float, default=None,
                    help="regressor loss: Huber with this delta (normalised units) instead of MSE")
+    t.add_argument("--relative-floor", type=float, default=None,
+                   help="regressor loss: errors of sqrt V and sqrt A relative to their true "
+                        "value floored at this (unit frame, e.g. 0.003), so shallow contacts "
+                        "weigh as much as deep ones")
     t.add_argument("--net", choices=["regressor", "potential"], default="regressor",
                    help="pp: classifier + regressor (the paper's), or an energy-conserving "
                         "potential net (--reg-* sizes it; a Sobolev loss on V, S and G)")
@@ -244,6 +248,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         return _train_potential(args, ds, out, bundle, reg_w)
     cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
                       patience=args.patience, seed=args.seed, huber_delta=args.huber_delta,
+                      relative_floor=args.relative_floor,
                       cls=NetConfig(args.cls_width, args.cls_depth, args.activation),
                       reg=NetConfig(reg_w, args.reg_depth, args.activation))
     net, info = train(ds, cfg, ckpt=out / f"train_{args.kind}", progress=not args.quiet)

@@ -46,6 +46,9 @@ class TrainConfig:
     reg: NetConfig | None = None
     fit_classifier: bool = True  # False: train the regressor alone (e.g. an architecture sweep)
     huber_delta: float | None = None  # regressor loss: None = MSE, else Huber with this delta
+    relative_floor: float | None = None  # regressor: errors of sqrt V and sqrt A relative to
+    # their true value (floored at this, in unit-frame units), so shallow contacts weigh as
+    # much as deep ones; None: in normalised units
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -87,7 +90,8 @@ def _set_normalisation(net: ContactNet, f: np.ndarray, lab: np.ndarray, y: np.nd
     net.regressor.y_std[...] = jnp.asarray(yc.std(0) + 1e-6)
 
 
-def _loss(params, gdef, rest, x, lab, xc, yc, fit_classifier=True, huber_delta=None):
+def _loss(params, gdef, rest, x, lab, xc, yc, fit_classifier=True, huber_delta=None,
+          relative_floor=None):
     """Classifier NLL on a batch of all samples (x, lab) plus regressor loss on a batch of
     contacts (xc, yc): the regressor never spends compute on poses without geometry."""
     net = nnx.merge(gdef, params, rest)
@@ -95,6 +99,9 @@ def _loss(params, gdef, rest, x, lab, xc, yc, fit_classifier=True, huber_delta=N
            else jnp.zeros((), x.dtype))
     reg = net.regressor
     err = reg.raw(xc) - (yc - reg.y_mean[...]) / reg.y_std[...]
+    if relative_floor is not None:  # sqrt V, sqrt A: error over the true value
+        scale = reg.y_std[...][:2] / jnp.maximum(yc[:, :2], relative_floor)
+        err = jnp.concatenate([err[:, :2] * scale, err[:, 2:]], axis=1)
     per = jnp.square(err) if huber_delta is None else optax.huber_loss(err, delta=huber_delta)
     return nll + per.mean(), (nll, per.mean())
 
@@ -154,14 +161,15 @@ def train(ds: Dataset, cfg: TrainConfig = TrainConfig(), ckpt: str | Path | None
         def body(carry, batch):
             p, s = carry
             (l, _), g = jax.value_and_grad(_loss, has_aux=True)(p, gdef, rest, *batch,
-                                                                 cfg.fit_classifier, cfg.huber_delta)
+                                                                 cfg.fit_classifier, cfg.huber_delta,
+                                                                 cfg.relative_floor)
             u, s = tx.update(g, s, p)
             return (optax.apply_updates(p, u), s), l
         (params, opt_state), losses = jax.lax.scan(body, (params, opt_state), (xb, lb, xcb, ycb))
         return params, opt_state, losses.mean()
 
     val_loss = jax.jit(lambda p: _loss(p, gdef, rest, *val, cfg.fit_classifier,
-                                               cfg.huber_delta))
+                                       cfg.huber_delta, cfg.relative_floor))
     from tqdm import tqdm
 
     bar = tqdm(total=cfg.epochs, initial=state["epoch"], unit="epoch", disable=not progress)
