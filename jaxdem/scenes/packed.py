@@ -93,7 +93,7 @@ def packed_grains(n: int = 2400, d_eq: float = 0.01, side: float = 0.1, seed: in
         centres = _rain_spheres(n, d_eq, side, rng, log)
         x, q = _settle_grains(centres, random_quaternions(rng, n), d_eq, side, log)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.npz")
+    tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")  # processes making it at once do not clash
     np.savez(tmp, x=x, q=q, side=side, key=key)
     os.replace(tmp, path)
     return {"x": x, "q": q, "side": side, "path": str(path)}
