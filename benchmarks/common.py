@@ -47,3 +47,16 @@ def save_json(path: Path, obj) -> None:
     tmp = path.with_suffix(".tmp")
     tmp.write_text(json.dumps(obj, indent=1))
     os.replace(tmp, path)
+
+
+def add_results_args(ap) -> None:
+    """The options every resumable benchmark script takes: --threads, --json (results so far,
+    resumed from) and --out (the markdown file its section goes into)."""
+    ap.add_argument("--threads", type=int, default=len(os.sched_getaffinity(0)))
+    ap.add_argument("--json", type=Path, required=True, help="results so far (resumed from)")
+    ap.add_argument("--out", type=Path, help="markdown file to write the section into")
+
+
+def load_results(path: Path) -> dict:
+    """The results kept in `path` so far ({} before the first)."""
+    return json.loads(path.read_text()) if path.exists() else {}

@@ -12,13 +12,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shlex
 import subprocess
 import sys
-from pathlib import Path
 
-from common import heading, save_json, write_section
+from common import add_results_args, heading, load_results, save_json, write_section
 
 MARK_BEGIN, MARK_END = "<!-- fidelity:start -->", "<!-- fidelity:end -->"
 STATES = {"packed": "the cached packing of 2400 grains at rest under the nets that made it",
@@ -75,11 +73,9 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--nets", nargs="+", default=["sand", "sand-fast", "sand-potential"])
     ap.add_argument("--states", nargs="+", default=["packed", "settled"], choices=list(STATES))
-    ap.add_argument("--threads", type=int, default=len(os.sched_getaffinity(0)))
-    ap.add_argument("--json", type=Path, required=True, help="results so far (resumed from)")
-    ap.add_argument("--out", type=Path, help="markdown file to write the section into")
+    add_results_args(ap)
     args = ap.parse_args()
-    results = json.loads(args.json.read_text()) if args.json.exists() else {}
+    results = load_results(args.json)
     for state in args.states:
         for nets in args.nets:
             key = f"{nets}/{state}"

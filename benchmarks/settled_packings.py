@@ -13,12 +13,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shlex
 import sys
 from pathlib import Path
 
-from common import heading, save_json, write_section
+from common import add_results_args, heading, load_results, save_json, write_section
 
 MARK_BEGIN, MARK_END = "<!-- settled_packings:start -->", "<!-- settled_packings:end -->"
 D_EQ, SIDE, N = 0.01, 0.1, 2400
@@ -62,11 +61,9 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--models", nargs="+", default=["exact", "sand", "sand-fast", "sand-potential"])
     ap.add_argument("--hours", type=float, default=None, help="per model, then resumable")
-    ap.add_argument("--threads", type=int, default=len(os.sched_getaffinity(0)))
-    ap.add_argument("--json", type=Path, required=True, help="results so far (resumed from)")
-    ap.add_argument("--out", type=Path, help="markdown file to write the section into")
+    add_results_args(ap)
     args = ap.parse_args()
-    results = json.loads(args.json.read_text()) if args.json.exists() else {}
+    results = load_results(args.json)
     for model in args.models:
         nets = None if model == "exact" else model
         folder = default_folder(N, D_EQ, SIDE, 1e-5, nets)

@@ -20,7 +20,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from common import machine, write_section
+from common import add_results_args, load_results, machine, write_section
 
 MARK_BEGIN, MARK_END = "<!-- tolerance:start -->", "<!-- tolerance:end -->"
 STATES = {"packed": "the cached packing of 2400 sand grains (box 0.1 m, d_eq 0.01 m, kn 1e14), "
@@ -119,12 +119,10 @@ def main() -> int:
     ap.add_argument("--tols", type=float, nargs="+", default=[0.0, 0.01, 0.02, 0.05, 0.1, 0.2])
     ap.add_argument("--steps", type=int, default=40)
     ap.add_argument("--energy-steps", type=int, default=3000)
-    ap.add_argument("--threads", type=int, default=len(os.sched_getaffinity(0)))
-    ap.add_argument("--json", type=Path, required=True, help="results so far (resumed from)")
-    ap.add_argument("--out", type=Path, help="markdown file to write the section into")
+    add_results_args(ap)
     ap.add_argument("--plot", type=Path, help="PNG of force error against Cundall number")
     args = ap.parse_args()
-    results = json.loads(args.json.read_text()) if args.json.exists() else {}
+    results = load_results(args.json)
     for state in args.states:
         for backend in args.backends:
             key = f"{state}/{backend}"
