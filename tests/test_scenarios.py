@@ -4,6 +4,7 @@ sensible results; their outputs read back with VTK's own XML reader; resume and 
 side by side.)"""
 
 import json
+import shutil
 import xml.etree.ElementTree as ET
 
 import numpy as np
@@ -92,12 +93,14 @@ def test_a_finished_run_resumes_without_rerunning(runs, capsys):
 
 def test_a_finished_run_extends_its_last_stage(runs, capsys):
     d, m = runs["packing"]  # last: the run is longer afterwards
+    kept = _pvd_times(d)
+    shutil.rmtree(d / "vtk")  # as in a clone, where frames are not kept: the index lists its own
     assert main(["run", "packing", "--preset", "quick", *COLUMN, "--set", "duration=0.62",
                  "--out", str(d)]) == 0
     longer = json.loads((d / "metrics.json").read_text())
     assert longer["steps"] == m["steps"] + 1000 and longer["duration"] == 0.62
-    times = _pvd_times(d)  # one frame per time, through the resume and the extension
-    assert times[-1] == pytest.approx(0.62) and np.all(np.diff(times) > 0)
+    times = _pvd_times(d)  # the extension's frames, one per time
+    assert times[-1] == pytest.approx(0.62) and np.all(np.diff(times) > 0) and times[0] > kept[-1]
     t = np.load(d / "series.npz")["t"]
     assert t[-1] == pytest.approx(0.62) and np.all(np.diff(t) > 0)
     assert main(["run", "packing", "--preset", "quick", *COLUMN, "--set", "side=0.07",

@@ -78,13 +78,17 @@ def write_frame(directory, k: int, shapes, species, d_eq, x, q, v, wall_x, wall_
 
 
 def write_pvd(directory, frames: list[tuple[float, list[str]]], name: str = "series.pvd") -> Path:
-    """The .pvd index of (time, [particles file, walls file]) frames (atomically)."""
+    """The .pvd index of the (time, [particles file, walls file]) frames whose files are in
+    `directory` (atomically; a run resumed in a clone, which keeps no frames, lists its own)."""
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
     root = ET.Element("VTKFile", type="Collection", version="0.1")
     col = ET.SubElement(root, "Collection")
     for t, files in frames:
-        for part, f in enumerate(files):
-            ET.SubElement(col, "DataSet", timestep=f"{t:.9g}", part=str(part), file=f)
-    path = Path(directory) / name
+        if all((d / f).exists() for f in files):
+            for part, f in enumerate(files):
+                ET.SubElement(col, "DataSet", timestep=f"{t:.9g}", part=str(part), file=f)
+    path = d / name
     tmp = path.with_name(f".{name}.tmp")
     ET.ElementTree(root).write(tmp, xml_declaration=True)
     os.replace(tmp, path)
