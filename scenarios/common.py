@@ -100,14 +100,14 @@ def random_orientations(n: int, rng: np.random.Generator) -> np.ndarray:
     return random_quaternions(rng, n)
 
 
-def _atomic_json(path: Path, obj) -> None:
+def atomic_json(path: Path, obj) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_text(json.dumps(obj, indent=1, default=float))
     os.replace(tmp, path)
 
 
 def write_metrics(out: Path, metrics: dict) -> None:
-    _atomic_json(Path(out) / "metrics.json", metrics)
+    atomic_json(Path(out) / "metrics.json", metrics)
 
 
 class Recorder:
@@ -245,7 +245,7 @@ class Recorder:
         if self.frames:
             write_pvd(self.out / "vtk", self.frames)
         self.progress["frames"] = self.frames
-        _atomic_json(self.out / "progress.json", self.progress)
+        atomic_json(self.out / "progress.json", self.progress)
 
     def timing(self) -> dict:
         n = self.sim.model.n

@@ -13,6 +13,8 @@ reported beside them at the end)."""
 from __future__ import annotations
 
 import json
+import os
+import shutil
 from pathlib import Path
 
 import jax
@@ -22,8 +24,8 @@ from jaxdem import analysis
 from jaxdem.scenes import register_scene
 from jaxdem.shapes import sand
 
-from .common import KT, RHO, Recorder, config, contact_summary, lattice, plot_series, presize, \
-    random_orientations, scenario_nets, simulation_options, write_metrics
+from .common import KT, RHO, Recorder, atomic_json, config, contact_summary, lattice, plot_series, \
+    presize, random_orientations, scenario_nets, simulation_options, write_metrics
 from .registry import Scenario, register
 
 PRESETS = {
@@ -107,10 +109,8 @@ def run(backend: str = "neural", preset: str = "quick", out: str | Path = "out/t
         v0 = rec.value("volume_isotropic", lambda: rec.series["volume"][-1])
         n0 = rec.value("porosity_isotropic", lambda: rec.series["porosity"][-1])
 
-        def shear():
-            sim.set_material(mu=MU)
-            sim.set_wall(TOP, velocity=(0.0, 0.0, -cfg["speed"]))
-        rec.stage("shear", int(round(cfg["strain"] * h0 / cfg["speed"] / cfg["dt"])), setup=shear)
+        rec.stage("shear", int(round(cfg["strain"] * h0 / cfg["speed"] / cfg["dt"])),
+                  setup=lambda: _sheared_on(sim, cfg))
         rec.frame()
         rec.checkpoint()
         ser = rec.arrays()
@@ -145,12 +145,57 @@ def run(backend: str = "neural", preset: str = "quick", out: str | Path = "out/t
     return metrics
 
 
+EXACT_STEPS, EXACT_TOL, EXACT_LEG = 1000, 0.05, 250  # the sheared specimen's shear continued
+# under incremental exact geometry: the nets' state is not in balance under exact forces (the
+# first exact step sets grains moving at 0.4 m/s on average); after 1000 steps the mean speed has
+# fallen about tenfold, and backends are compared in shear under exact forces
+
+
+def _sheared_on(sim, cfg: dict) -> None:
+    """The shear stage's friction and top-wall motion on a restored specimen."""
+    sim.set_material(mu=MU)
+    sim.set_wall(TOP, velocity=(0.0, 0.0, -cfg["speed"]))
+
+
+def exact_sheared(base: Path, threads: int = 2, log=print) -> Path:
+    """The specimen cached in `base` sheared on for `EXACT_STEPS` steps under incremental exact
+    geometry (tolerance `EXACT_TOL`), in resumable legs of `EXACT_LEG` steps (the checkpoint
+    swapped in atomically: its step count is the progress); returns the folder holding its
+    checkpoint."""
+    folder = base / f"exact_{EXACT_TOL:g}_{EXACT_STEPS}"
+    if (folder / "done.json").exists():
+        return folder
+    cfg = json.loads((base / "progress.json").read_text())["config"]
+    start = json.loads((base / "progress.json").read_text())["steps"]
+    resumed = (folder / "checkpoint" / "sim.json").exists()
+    with jax.enable_x64(True):
+        sim, _ = build(cfg, "exact", None, tolerance=EXACT_TOL, workers=threads)
+        sim.restore((folder if resumed else base) / "checkpoint")
+        _sheared_on(sim, cfg)
+        while (done := int(sim.state.step) - start) < EXACT_STEPS:
+            sim.run(min(EXACT_LEG, EXACT_STEPS - done), log=lambda *_: None)
+            folder.mkdir(exist_ok=True)
+            sim.save(folder / ".checkpoint.tmp")
+            if (folder / "checkpoint").exists():
+                os.replace(folder / "checkpoint", folder / ".checkpoint.old")
+            os.replace(folder / ".checkpoint.tmp", folder / "checkpoint")
+            shutil.rmtree(folder / ".checkpoint.old", ignore_errors=True)
+            log(f"sheared on under exact geometry: {int(sim.state.step) - start} of "
+                f"{EXACT_STEPS} steps, mean speed "
+                f"{np.mean(np.linalg.norm(np.asarray(sim.state.v), axis=1)):.3g} m/s")
+        speed = float(np.mean(np.linalg.norm(np.asarray(sim.state.v), axis=1)))
+    atomic_json(folder / "done.json", {"steps": EXACT_STEPS, "tol": EXACT_TOL,
+                                        "mean_speed": speed})
+    return folder
+
+
 def sheared(backend: str, tolerance: float = 0.0, threads: int = 2, nets=None,
             density: str = "dense", strain: float = 0.03, log=print):
     """A Simulation of `backend` at the paper-size specimen in shear: compacted and sheared
     to `strain` at 0.05 m/s with the sand-fast nets once (about 15 minutes on 2 cores; the run
-    resumes if interrupted), cached, and restored with the shear stage's friction and top-wall
-    motion, so that backends are compared on one sheared state. `nets`: a neural backend's."""
+    resumes if interrupted), sheared on under exact geometry (`exact_sheared`, about 30 minutes),
+    cached, and restored with the shear stage's friction and top-wall motion, so that every
+    backend is compared on one state in shear under exact forces. `nets`: a neural backend's."""
     from jaxdem.cache import cache_dir
 
     out = cache_dir() / f"triaxial_{density}_{strain:g}"
@@ -158,12 +203,12 @@ def sheared(backend: str, tolerance: float = 0.0, threads: int = 2, nets=None,
         log(f"making the sheared specimen in {out}")
         run("neural", "paper", out, nets="sand-fast", density=density, log=log, speed=0.05,
             strain=strain, vtk_every=0)
+    state = exact_sheared(out, threads, log)
     cfg = json.loads((out / "progress.json").read_text())["config"]
     with jax.enable_x64(True):
         sim, _ = build(cfg, backend, nets, tolerance=tolerance, workers=threads)
-        sim.restore(out / "checkpoint")
-        sim.set_material(mu=MU)
-        sim.set_wall(TOP, velocity=(0.0, 0.0, -cfg["speed"]))
+        sim.restore(state / "checkpoint")
+        _sheared_on(sim, cfg)
     return sim
 
 
