@@ -29,7 +29,9 @@ STATES = {"packed": "the cached packing of 2400 sand grains (box 0.1 m, d_eq 0.0
                      "until its mean grain speed fell below 2e-4 m/s (`jaxdem.scenes.settled`)",
           "collapse": "that packing 0.1 s after its x+ wall opened, flowing out along x",
           "triaxial": "the paper-size dense specimen (2150 grains, kn 1e16, 100 kPa) sheared "
-                      "to 3 % axial strain at 0.05 m/s"}
+                      "to 3 % axial strain at 0.05 m/s by the sand-fast nets, then 1000 steps "
+                      "further under exact geometry (tolerance 0.05), so that it is in shear "
+                      "under exact forces (`scenarios.triaxial.exact_sheared`)"}
 
 
 def bench_cmd(state: str, backend: str, args: argparse.Namespace) -> list[str]:
