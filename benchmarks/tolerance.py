@@ -63,11 +63,12 @@ def table(rows: list[dict]) -> list[str]:
 
 def render(results: dict, meta: dict) -> str:
     lines = [MARK_BEGIN, "## Incremental exact geometry: tolerance against speed and accuracy", "",
-             f"Command: `{meta['command']}` (each state and backend a fresh process of "
-             f"`{meta['row']}`)  ", f"Machine: {meta['machine']}  ", f"Date: {meta['date']}", "",
+             f"Command: `{meta['command']}` (renders the JSON that the commands below the "
+             f"section filled; each state and backend a fresh process of `{meta['row']}`)  ",
+             f"Machine: {meta['machine']}  ", f"Date: {meta['date']}", "",
              "Each row: a fresh Simulation of the backend at that tolerance on the state (its "
-             "first evaluation is a Boolean for every candidate, not timed), then the timed "
-             "steps; its last step's normal contact forces F = fn n against a fresh exact "
+             "first evaluation, at set-up or restore, is a Boolean for every candidate, not "
+             "timed), then the timed steps; its last step's normal contact forces F = fn n against a fresh exact "
              "(tolerance 0) evaluation of the same state, over the contacts of either "
              "(missed / extra: contacts one has and the other not); energy drift: the undamped, "
              "frictionless collision of 8 grains (`jaxdem.scenes.collision`, side 2) over "
@@ -141,7 +142,8 @@ def main() -> int:
     if args.out:
         meta = {"command": "python " + shlex.join(sys.argv), "machine": machine(),
                 "date": f"{dt.datetime.now():%Y-%m-%d}", "backends": args.backends,
-                "row": "python " + shlex.join(bench_cmd("STATE", "BACKEND", args)),
+                "row": "python -m jaxdem.cli bench tolerance --state STATE --backend BACKEND "
+                       "--steps S --tols ... --energy-steps E --threads 2 --json",
                 "energy_steps": args.energy_steps,
                 "plot": os.path.relpath(args.plot, args.out.parent) if args.plot else None}
         write_section(args.out, render(results, meta), MARK_BEGIN, MARK_END)
