@@ -68,7 +68,9 @@ def test_hybrid_contacts_are_exact_and_only_rejected_pairs_are_dropped():
 @pytest.mark.slow
 def test_a_hybrid_run_follows_the_exact_run():
     """Tolerance 0.05 in both: the same contacts every step (a contact is tracked until its
-    Boolean ends it) and the same trajectory, with Booleans for a part of the candidates."""
+    Boolean ends it) and the same trajectory to 1e-6 d_eq, with Booleans for a part of the
+    candidates (the two evaluate a pair on different steps, so their expansions, and the
+    curvatures taken from them, differ within the tolerance's error)."""
     with jax.enable_x64(True):
         hyb, ref = _pile("hybrid", 0.05), _pile("exact", 0.05)
         out_h = hyb.run(300, chunk=150, log=lambda *_: None)
@@ -77,7 +79,7 @@ def test_a_hybrid_run_follows_the_exact_run():
     np.testing.assert_array_equal(out_h["contacts_pp"], out_e["contacts_pp"])
     assert np.sum(out_h["flagged"]) < 0.7 * np.sum(out_h["candidates"])
     dx = np.abs(np.asarray(hyb.state.x) - np.asarray(ref.state.x)).max()
-    assert dx < 1e-9
+    assert dx < 1e-8
 
 
 def test_the_hybrid_refuses_a_potential_net_by_name():
