@@ -193,7 +193,7 @@ def sheared(backend: str, tolerance: float = 0.0, threads: int = 2, nets=None,
             density: str = "dense", strain: float = 0.03, log=print):
     """A Simulation of `backend` at the paper-size specimen in shear: compacted and sheared
     to `strain` at 0.05 m/s with the sand-fast nets once (about 15 minutes on 2 cores; the run
-    resumes if interrupted), sheared on under exact geometry (`exact_sheared`, about 30 minutes),
+    resumes if interrupted), sheared on under exact geometry (`exact_sheared`, about 2 minutes),
     cached, and restored with the shear stage's friction and top-wall motion, so that every
     backend is compared on one state in shear under exact forces. `nets`: a neural backend's."""
     from jaxdem.cache import cache_dir
