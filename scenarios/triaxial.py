@@ -8,7 +8,10 @@ shear runs at the paper's mu = 0.3. kn is 1e16 N/m^5, not the paper's 1e14: at 1
 paper's stiffness lets 1 cm grains overlap by about 7 % of d_eq, which shrinks the specimen to
 a porosity near 0.2 (measured); at 1e16 the overlap is about 1.6 %. Stress and strain come from
 the walls, which are frictionless like a membrane (the Love-Weber average of the contacts is
-reported beside them at the end)."""
+reported beside them at the end). Every run keeps its compacted specimen (`specimen/`); a run
+given `--set specimen=DIR` skips the compaction, relaxes DIR's specimen under its own contact
+model for `relax` seconds with the five servo walls, and shears it, so that several contact
+models shear one specimen."""
 
 from __future__ import annotations
 
@@ -30,9 +33,11 @@ from .registry import Scenario, register
 
 PRESETS = {
     "paper": {"n": 2150, "aspect": 2.0, "kn": 1e16, "isotropic": 0.5, "speed": 0.005, "strain": 0.3,
-              "dt": 1e-5, "every": 2000, "vtk_every": 25, "gain": 2e-6, "nets": "sand"},
+              "dt": 1e-5, "every": 2000, "vtk_every": 25, "gain": 2e-6, "nets": "sand",
+              "specimen": None, "relax": 0.02},
     "quick": {"n": 150, "aspect": 1.0, "kn": 1e16, "isotropic": 0.1, "speed": 0.1, "strain": 0.3,
-              "dt": 1e-5, "every": 500, "vtk_every": 20, "gain": 4e-6, "nets": "sand-fast"},
+              "dt": 1e-5, "every": 500, "vtk_every": 20, "gain": 4e-6, "nets": "sand-fast",
+              "specimen": None, "relax": 0.005},
 }
 DENSITY = {"dense": 0.0, "loose": 0.5}  # friction during the isotropic compaction
 D_EQ, STRESS, MU, TOP = 0.01, 1e5, 0.3, 5
@@ -93,6 +98,35 @@ def love_weber(rec: Recorder) -> np.ndarray:
                                       on_wall - x[pb["p"]], fw)
 
 
+SPECIMEN_KEYS = ("n", "aspect", "kn", "isotropic", "dt", "gain", "seed", "density")
+
+
+def _start_from(sim, run_dir: Path, cfg: dict) -> None:
+    """Restore the compacted specimen of the triaxial run in `run_dir` (same specimen settings)."""
+    prog = run_dir / "progress.json"
+    if not (run_dir / "specimen").exists() or not prog.exists():
+        raise ValueError(f"--set specimen={run_dir}: no compacted specimen there; give the folder "
+                         "of a triaxial run whose isotropic compaction has finished")
+    theirs = json.loads(prog.read_text())["config"]
+    if theirs.get("specimen"):
+        raise ValueError(f"--set specimen={run_dir}: that run started from {theirs['specimen']}; "
+                         "give that folder instead")
+    diff = [k for k in SPECIMEN_KEYS if theirs.get(k) != cfg.get(k)]
+    if diff:
+        raise ValueError(f"--set specimen={run_dir}: that specimen has " + ", ".join(
+            f"{k} = {theirs.get(k)}" for k in diff) + ", this run " + ", ".join(
+            f"{k} = {cfg.get(k)}" for k in diff) + "; give both the same settings")
+    sim.restore(run_dir / "specimen")
+
+
+def _keep_specimen(sim, out: Path) -> None:
+    """Save the compacted specimen once (atomically) for runs that start from it."""
+    if (out / "specimen").exists():
+        return
+    sim.save(out / ".specimen.tmp")
+    os.replace(out / ".specimen.tmp", out / "specimen")
+
+
 def run(backend: str = "neural", preset: str = "quick", out: str | Path = "out/triaxial",
         nets=None, seed: int = 0, density: str = "dense", log=print, **overrides) -> dict:
     """Prepare, compact isotropically, shear; writes the outputs, returns the metrics."""
@@ -104,7 +138,12 @@ def run(backend: str = "neural", preset: str = "quick", out: str | Path = "out/t
         sim, shapes = build(cfg, backend, nets)
         rec = _Triaxial(sim, shapes, out, cfg, cfg["every"], cfg["vtk_every"], log=log,
                         extendable=("strain",))
-        rec.stage("isotropic", int(round(cfg["isotropic"] / cfg["dt"])))
+        if cfg["specimen"] and not rec.resumed:
+            _start_from(sim, Path(cfg["specimen"]), cfg)
+        compaction = cfg["relax"] if cfg["specimen"] else cfg["isotropic"]
+        rec.stage("isotropic", int(round(compaction / cfg["dt"])))
+        if not cfg["specimen"] and not rec.progress["stages"].get("shear"):
+            _keep_specimen(sim, out)
         h0 = rec.value("height_isotropic", lambda: rec.series["height"][-1])
         v0 = rec.value("volume_isotropic", lambda: rec.series["volume"][-1])
         n0 = rec.value("porosity_isotropic", lambda: rec.series["porosity"][-1])

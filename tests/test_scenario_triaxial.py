@@ -44,3 +44,28 @@ def test_compare_writes_a_table_and_plots(runs, tmp_path):
     other.mkdir()
     (other / "metrics.json").write_text(json.dumps({"scenario": "packing", "porosity": 0.4}))
     assert main(["compare", str(a), str(other), "--out", str(tmp_path)]) == 2
+
+
+def test_a_run_shears_another_run_s_compacted_specimen(runs, tmp_path, quick_run):
+    """`--set specimen=DIR` starts from DIR's compacted state itself (its first sample is that
+    state), relaxes it and shears it; a specimen of other settings is refused by name."""
+    import numpy as np
+
+    src = runs["dense"][0]
+    with np.load(src / "series.npz") as z:
+        end = int(np.flatnonzero(z["stage"] == "isotropic")[-1])
+        specimen = {k: z[k][end] for k in ("porosity", "height", "wall_x")}
+    out, m = quick_run("triaxial", tmp_path / "from", "--density", "dense", "--set",
+                       f"specimen={src}", "--set", "strain=0.01")
+    with np.load(out / "series.npz") as z:
+        assert z["porosity"][0] == specimen["porosity"] and z["height"][0] == specimen["height"]
+        np.testing.assert_array_equal(z["wall_x"][0], specimen["wall_x"])
+        relax = z["stage"] == "isotropic"
+        assert int(z["step"][relax][-1] - z["step"][0]) == 500  # relax: 0.005 s
+    assert m["steps"] < 0.2 * runs["dense"][1]["steps"]  # no compaction of its own
+    assert m["porosity_isotropic"] == pytest.approx(specimen["porosity"], abs=0.01)
+    assert m["axial_strain_final"] == pytest.approx(0.01, abs=0.005)
+    assert not (out / "specimen").exists()
+    with pytest.raises(ValueError, match="density = dense"):
+        main(["run", "triaxial", "--preset", "quick", "--density", "loose", "--set",
+              f"specimen={src}", "--out", str(tmp_path / "loose")])
