@@ -4,8 +4,8 @@ import manifold3d as m3
 import numpy as np
 import pytest
 
-from jaxdem.geometry import (exact_pair_contact, exact_pair_contacts, exact_plane_contact,
-                             exact_plane_contacts)
+from jaxdem.geometry import (exact_pair_contact, exact_pair_contacts, exact_pair_expansions,
+                             exact_plane_contact, exact_plane_contacts)
 from jaxdem.rotations import (axis_angle_to_quat, quat_conj, quat_mul, quat_rotate,
                               quat_to_matrix, random_directions, random_quaternions)
 from jaxdem.shapes import bolt, sand, sphere
@@ -88,6 +88,43 @@ def test_finite_differences_dV_du_is_S_and_dV_dtheta_is_G(make):
         np.testing.assert_allclose(c.normal, -c.S / np.linalg.norm(c.S))
         np.testing.assert_allclose(np.cross(c.point, c.S), c.G - c.S * (c.S @ c.G) / (c.S @ c.S),
                                    atol=1e-12)
+
+
+@pytest.mark.parametrize("make", [lambda: sand(400, seed=0), lambda: bolt(1000)], ids=["sand", "bolt"])
+def test_the_hessian_of_V_matches_second_differences_in_translation_and_rotation(make):
+    """z.Hz of the Boolean's Hessian equals the second difference of V along z = (du, dtheta)
+    (dtheta: B turned about its own centroid) over 0.2 % of the depth; on the sand grain, in
+    translation over 5 % of the depth, the expansion V0 + J.z + z.Hz/2 leaves under a quarter
+    of what the first-order one leaves (the bolt's flat faces meet edges within such a step)."""
+    s = make()
+    rng = np.random.default_rng(2)
+    poses = contacting_poses(s, 3, seed=3)
+    _, gap, hess = exact_pair_expansions(s, s, [p for p, _, _ in poses], [q for _, q, _ in poses],
+                                         workers=1)
+    assert np.all(gap == 0)
+    for (p, q, c), h in zip(poses, hess):
+        np.testing.assert_allclose(h, h.T, atol=1e-12)
+
+        def volume(z):
+            angle = np.linalg.norm(z[3:])
+            turn = axis_angle_to_quat(z[3:], angle) if angle > 0 else ID
+            return exact_pair_contact(s, s, p + z[:3], quat_mul(turn, q)).volume
+
+        def scaled(z, fraction):  # B's surface moves by up to `fraction` of the depth
+            depth = 2 * c.volume / c.area
+            return z * fraction * depth / (np.linalg.norm(z[:3]) + np.linalg.norm(z[3:]) * s.r_bound)
+
+        J = np.r_[c.S, c.G - np.cross(p, c.S)]
+        for k in range(6):
+            z = np.r_[c.S / c.area, 0, 0, 0] if k == 0 else rng.normal(size=6) * [1, 1, 1, 0, 0, 0] \
+                if k < 3 else rng.normal(size=6) * [0, 0, 0, 1, 1, 1] if k < 5 else rng.normal(size=6)
+            small = scaled(z, 0.002)
+            assert small @ h @ small == pytest.approx(volume(small) - 2 * c.volume + volume(-small),
+                                                      rel=0.01)
+            if k < 3 and s.name == "sand":
+                z = scaled(z, 0.05)
+                first = volume(z) - c.volume - J @ z
+                assert abs(first - 0.5 * z @ h @ z) < 0.25 * abs(first)
 
 
 def test_plane_distance_derivative_is_section_area():

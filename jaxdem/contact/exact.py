@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..geometry import exact_pair_contacts, exact_pair_contacts_and_gaps
+from ..geometry import exact_pair_contacts, exact_pair_expansions
 from ..quaternions import quat_to_matrix
 from ..shapes import Shape
 from .clip import clip_rows, surface_patches
@@ -30,19 +30,20 @@ Array = jax.Array
 # runs on another thread, where float64 returns would be refused; unit-frame fields need no more.
 CALLBACK_DTYPE = np.float32
 NAMES = ("flag", "volume", "area", "point", "normal")
-FIELDS = NAMES + ("S", "G", "gap")  # what an incremental evaluation keeps
-VECTORS = ("point", "normal", "S", "G")
+FIELDS = NAMES + ("S", "G", "gap", "H")  # what an incremental evaluation keeps
+TRAILING = {"point": (3,), "normal": (3,), "S": (3,), "G": (3,), "H": (6, 6)}
 
 
 def _host(kinds: tuple, workers: int, dtype, search: float):
     """The host function of one call: unit-frame fields of the live rows, zero elsewhere;
-    with search > 0 also S, G and the gap of the rows without contact (capped at search)."""
+    with search > 0 also S, G, the Hessian H of V and the gap of the rows without contact
+    (capped at search)."""
     names = FIELDS if search > 0 else NAMES
 
     def run(rel, q_rel, kind, live):
         rel, q_rel = np.asarray(rel).reshape(-1, 3), np.asarray(q_rel).reshape(-1, 4)
         kind, live = np.asarray(kind).reshape(-1), np.asarray(live, bool).reshape(-1)
-        out = {n: np.zeros((len(live),) + ((3,) if n in VECTORS else ()), bool if n == "flag" else float)
+        out = {n: np.zeros((len(live),) + TRAILING.get(n, ()), bool if n == "flag" else float)
                for n in names}
         for k, spec in enumerate(kinds):
             sel = np.flatnonzero(live & (kind == k))
@@ -50,14 +51,14 @@ def _host(kinds: tuple, workers: int, dtype, search: float):
                 continue
             shape_a, shape_b, scale = spec
             if search > 0:
-                g, gap = exact_pair_contacts_and_gaps(shape_a, shape_b, rel[sel], q_rel[sel],
-                                                      scale_b=scale, search=search, workers=workers)
-                out["gap"][sel] = gap
+                g, out["gap"][sel], out["H"][sel] = exact_pair_expansions(
+                    shape_a, shape_b, rel[sel], q_rel[sel], scale_b=scale, search=search,
+                    workers=workers)
             else:
                 g = exact_pair_contacts(shape_a, shape_b, rel[sel], q_rel[sel], scale_b=scale,
                                         workers=workers)
             for name in names:
-                if name != "gap":
+                if name not in ("gap", "H"):
                     out[name][sel] = getattr(g, name)
         return tuple(out[n].astype(bool if n == "flag" else dtype) for n in names)
     return run
@@ -89,12 +90,12 @@ def _host_call(host, shapes, rel, q_rel, kind, live):
 def unit_fields(kinds: tuple, workers: int, rel: Array, q_rel: Array, kind: Array, live: Array,
                 search: float = 0.0) -> dict[str, Array]:
     """Exact fields of the live rows (R,) in A's unit frame, from one host call: flag, volume,
-    area, point, normal; with search > 0 also S, G (dV/du, dV/dtheta) and the gap of the rows
-    without contact, capped at `search`. kinds[k]: (shape A, shape B, d_B / d_A) of kind k,
+    area, point, normal; with search > 0 also S, G (dV/du, dV/dtheta), the Hessian H of V in
+    (du, dtheta) and the gap of the rows without contact, capped at `search`. kinds[k]: (shape A, shape B, d_B / d_A) of kind k,
     None where another kernel serves it."""
     names = FIELDS if search > 0 else NAMES
     r, f, c = live.shape, rel.dtype, CALLBACK_DTYPE
-    shapes = tuple(jax.ShapeDtypeStruct(r + ((3,) if n in VECTORS else ()), bool if n == "flag" else c)
+    shapes = tuple(jax.ShapeDtypeStruct(r + TRAILING.get(n, ()), bool if n == "flag" else c)
                    for n in names)
     out = _host_call(_host(kinds, workers, c, search), shapes, rel, q_rel, kind, live)
     return {n: a.astype(f) if a.dtype != bool else a & live for n, a in zip(names, out)}

@@ -2,25 +2,19 @@
 
 Each neighbour slot keeps the exact fields of its last evaluation (A's unit frame) and the
 relative pose (u0, q0) they were taken at. Between evaluations the overlap volume follows its
-expansion in the pose change z = (du, dtheta) with the exact derivatives the Boolean gives,
-J = (S, G - u0 x S), and a secant curvature,
+second-order expansion in the pose change z = (du, dtheta), with the exact gradient
+J = (S, G - u0 x S) and the exact Hessian H that the Boolean gives (from the rim where the two
+surfaces meet, `jaxdem.geometry.exact`):
 
-    V = V0 + J . z + (h . z)^2 / 2,    dV/dz = J + h (h . z),
+    V = V0 + J . z + z . H z / 2,    dV/dz = J + H z,
 
 (dtheta: B's rotation about its own centroid; G is about A's centroid, hence the u0 x S term).
-h h^T is the rank-one Hessian that matches the change of J between the pair's last two
-evaluations over the pose change between them, translation and rotation together (h =
-y / sqrt(y . s), y the change of J, s that of z, where y . s >= |y||s| / 2): in a flow grains
-roll, and the area |dV/du| follows the rotation as well as the translation. A pair with no
-such secant takes the curvature of a lens, V growing as its depth squared: the area then
-follows the depth from the first evaluation on (on the flowing collapse this cuts the force
-error at tolerance 0.1 threefold, docs/BENCHMARKS.md). Force
-and moment are the exact gradient of 1/2 kn V^2 of the expanded V: area |S| and normal -S/|S|
-follow S = dV/du, the line of action passes through u + S x G_c / |S|^2 (G_c = dV/dtheta) and
-a twist couple carries the moment's part along S (as for the potential nets), so the motion
-between evaluations is conservative (docs/PHYSICS.md §3).
+Force and moment are the exact gradient of 1/2 kn V^2 of the expanded V: area |S| and normal
+-S/|S| follow S = dV/du, the line of action passes through u + S x G_c / |S|^2 (G_c =
+dV/dtheta) and a twist couple carries the moment's part along S (as for the potential nets),
+so the motion between evaluations is conservative (docs/PHYSICS.md §3).
 
-The error of V is second order in the pose change against the overlap depth, so a contact is
+The error of V is third order in the pose change against the overlap depth, so a contact is
 evaluated again once the largest displacement of B's surface relative to A since then,
 
     m = |du| + |dtheta| r_B,
@@ -46,7 +40,7 @@ def init_memory(slots: int, dtype) -> dict[str, Array]:
     z = lambda *s: jnp.zeros((slots,) + s, dtype)  # noqa: E731
     return {"ok": jnp.zeros(slots, bool), "flag": jnp.zeros(slots, bool), "rel": z(3),
             "q": z(4).at[:, 0].set(1.0), "volume": z(), "area": z(), "point": z(3),
-            "normal": z(3), "S": z(3), "G": z(3), "gap": z(), "h": z(6)}
+            "normal": z(3), "S": z(3), "G": z(3), "gap": z(), "H": z(6, 6)}
 
 
 def rotation_vector(q: Array) -> Array:
@@ -72,36 +66,11 @@ def motion(du: Array, dtheta: Array, reach: Array) -> Array:
 def expanded(mem: dict, du: Array, dtheta: Array) -> tuple[Array, Array, Array]:
     """(V, dV/du, dV/dtheta) at the pose change (du, dtheta): V not below zero."""
     gc = mem["G"] - jnp.cross(mem["rel"], mem["S"])
-    hz = jnp.sum(mem["h"][..., :3] * du, -1) + jnp.sum(mem["h"][..., 3:] * dtheta, -1)
-    vol = mem["volume"] + jnp.sum(mem["S"] * du, -1) + jnp.sum(gc * dtheta, -1) + 0.5 * hz ** 2
-    return (jnp.maximum(vol, 0.0), mem["S"] + mem["h"][..., :3] * hz[..., None],
-            gc + mem["h"][..., 3:] * hz[..., None])
-
-
-def lens_curvature(volume: Array, S: Array) -> Array:
-    """The curvature vector h = (S / sqrt(2 V), 0) of a lens whose volume grows as the square
-    of its depth (V = c d^2 / 2: dV/du = c d dd/du, so the Hessian is about S S^T / 2V), for a
-    pair with no secant yet; zero where V is zero. Its rotation part is left at zero: with it,
-    the undamped collision of `jaxdem bench energy` drifted four times as much."""
-    h = S / jnp.sqrt(jnp.where(volume > 0, 2.0 * volume, jnp.inf))[..., None]
-    return jnp.concatenate([h, jnp.zeros_like(h)], -1)
-
-
-def secant(mem: dict, fresh: dict, rel: Array, q_rel: Array) -> Array:
-    """The curvature vector h (6: translation, rotation) of each slot after an evaluation with
-    fresh S and G at pose (rel, q_rel): from the change of J = (S, G - u x S) over the pose
-    change since the last evaluation where both were contacts and y . s > 0, else the lens's
-    (`lens_curvature`; zero for a slot that is no contact)."""
-    du, dtheta = pose_change(mem, rel, q_rel)
-    s = jnp.concatenate([du, dtheta], -1)
-    J = jnp.concatenate([fresh["S"], fresh["G"] - jnp.cross(rel, fresh["S"])], -1)
-    y = J - jnp.concatenate([mem["S"], mem["G"] - jnp.cross(mem["rel"], mem["S"])], -1)
-    ys = jnp.sum(y * s, -1)
-    ok = mem["ok"] & mem["flag"] & fresh["flag"] & (ys > 0.5 * jnp.linalg.norm(y, axis=-1) *
-                                                    jnp.linalg.norm(s, axis=-1))
-    h = jnp.where(ok[:, None], y / jnp.sqrt(jnp.where(ok, ys, 1.0))[:, None],
-                  lens_curvature(fresh["volume"], fresh["S"]))
-    return jnp.where(fresh["flag"][:, None], h, 0.0)
+    z = jnp.concatenate([du, dtheta], -1)
+    hz = jnp.einsum("...ij,...j->...i", mem["H"], z)
+    vol = mem["volume"] + jnp.sum(mem["S"] * du, -1) + jnp.sum(gc * dtheta, -1) + \
+        0.5 * jnp.sum(z * hz, -1)
+    return jnp.maximum(vol, 0.0), mem["S"] + hz[..., :3], gc + hz[..., 3:]
 
 
 def due(mem: dict, candidate: Array, moved: Array, tol: float) -> Array:
@@ -119,9 +88,6 @@ def refreshed(mem: dict, fresh: dict, at: Array, live: Array, rel: Array, q_rel:
     slots, taken at the current pose."""
     slots = mem["ok"].shape[0]
     dst = jnp.where(live, at, slots)  # padding rows: dropped
-    if "S" in fresh:
-        fresh = {**fresh, "h": secant({k: v[at] for k, v in mem.items()}, fresh, rel[at],
-                                      q_rel[at])}
     out = {k: v.at[dst].set(fresh[k].astype(v.dtype), mode="drop") for k, v in mem.items()
            if k in fresh}
     return {**mem, **out, "ok": mem["ok"].at[dst].set(True, mode="drop"),

@@ -10,6 +10,16 @@ area = |S|, normal = -S/|S| (from A to B), point = S × G / |S|² (the line of a
 nearest A's centroid), and the overlap's volume centroid. A full inclusion has S = 0: there
 area = 0, normal = 0 and point = centroid.
 
+For the incremental kernel the Boolean also gives the Hessian of V in B's pose change
+z = (du, dθ) (dθ: B's rotation about its own centroid), exactly, from the rim where ∂A meets
+∂B: along a rim edge of A's face normal n_a and B's face normal n_b the patch ∂B∩A grows by
+-(n_a · v) / sin φ per unit length when B's points move with v = du + dθ × (x - u_B), so
+
+    z^T H z = (dθ × S) · du - Σ_rim ∫ (n_b · v)(n_a · v) / sin φ dl,
+
+(the first term from the normals turning with B; sin φ = |n_a × n_b|), integrated exactly by
+Simpson's rule along each straight edge (docs/PHYSICS.md §3).
+
 For a plane boundary {x · n >= d} (the wall's solid side; n points from the particle to the wall,
 d the signed centroid-plane distance) the wall plays B's role: S = -n A_section.
 """
@@ -77,7 +87,48 @@ def _moments(verts: Array, tri: NDArray, b_rows: list[slice]) -> tuple[float, Ar
     return vol, centroid, av.sum(axis=0), _cross(c, av).sum(axis=0)  # G exact for flat faces
 
 
+def _rim(tri: NDArray, is_b: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+    """The rim edges of a closed mesh whose faces `is_b` lie on ∂B and the others on ∂A: their
+    two vertex indices (E, 2), A's face and B's face (E,). Empty if the mesh is not closed."""
+    e = tri[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    face = np.repeat(np.arange(len(tri)), 3)
+    key = np.sort(e, axis=1)
+    order = np.lexsort((key[:, 1], key[:, 0]))
+    key, face = key[order], face[order]
+    if len(key) % 2 or not np.array_equal(key[0::2], key[1::2]):
+        return np.zeros((0, 2), int), np.zeros(0, int), np.zeros(0, int)
+    f1, f2 = face[0::2], face[1::2]
+    rim = is_b[f1] != is_b[f2]
+    f1, f2 = f1[rim], f2[rim]
+    return key[0::2][rim], np.where(is_b[f1], f2, f1), np.where(is_b[f1], f1, f2)
+
+
+def _hessian(verts: Array, tri: NDArray, b_rows: list[slice], u_b: Array, S: Array) -> Array:
+    """The 6 x 6 Hessian of V in z = (du, dθ) (B's rotation about its centroid u_b) of the
+    overlap mesh (module docstring); faces `b_rows` lie on ∂B."""
+    is_b = np.zeros(len(tri), bool)
+    for r in b_rows:
+        is_b[r] = True
+    cr = _cross(verts[tri[:, 1]] - verts[tri[:, 0]], verts[tri[:, 2]] - verts[tri[:, 0]])
+    n = cr / np.maximum(np.sqrt((cr * cr).sum(axis=1)), 1e-300)[:, None]
+    ends, fa, fb = _rim(tri, is_b)
+    p, q, na, nb = verts[ends[:, 0]], verts[ends[:, 1]], n[fa], n[fb]
+    length = np.sqrt(((q - p) ** 2).sum(axis=1))
+    weight = length / np.maximum(np.sqrt((_cross(na, nb) ** 2).sum(axis=1)), 1e-6)
+    h = np.zeros((6, 6))
+    for w, x in ((1 / 6, p), (2 / 3, 0.5 * (p + q)), (1 / 6, q)):  # Simpson along each edge
+        r = x - u_b
+        a = np.concatenate([na, _cross(r, na)], axis=1)
+        b = np.concatenate([nb, _cross(r, nb)], axis=1) * (w * weight)[:, None]
+        h -= 0.5 * (b.T @ a + a.T @ b)
+    sx = np.array([[0.0, -S[2], S[1]], [S[2], 0.0, -S[0]], [-S[1], S[0], 0.0]])
+    h[:3, 3:] -= 0.5 * sx
+    h[3:, :3] += 0.5 * sx
+    return h
+
+
 NO_CONTACT = (False, 0.0, 0.0, np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3))
+NO_HESSIAN = np.zeros((6, 6))
 
 
 def _derived(vol: float, centroid: Array, S: Array, G: Array) -> tuple:
@@ -121,13 +172,21 @@ class _PairKernel:
 
     def pair(self, m: Array) -> tuple:
         """Contact of B placed by the 3x4 matrix m = [R | t] (in A's frame)."""
+        return self.expansion(m, hessian=False)[0]
+
+    def expansion(self, m: Array, hessian: bool = True) -> tuple[tuple, Array]:
+        """Contact of B placed by m and the Hessian of V in B's pose change (zero without)."""
         if m[0, 3] ** 2 + m[1, 3] ** 2 + m[2, 3] ** 2 >= self.reach**2:  # bounding spheres apart
-            return NO_CONTACT
+            return NO_CONTACT, NO_HESSIAN
         out = (self.a ^ self.b.transform(m)).to_mesh64()
-        tri = np.asarray(out.tri_verts)
+        tri = np.asarray(out.tri_verts).astype(np.int64)
         if len(tri) == 0:
-            return NO_CONTACT
-        return _derived(*_moments(np.asarray(out.vert_properties)[:, :3], tri, _runs(out, self.b_id)))
+            return NO_CONTACT, NO_HESSIAN
+        verts, b_rows = np.asarray(out.vert_properties)[:, :3], _runs(out, self.b_id)
+        row = _derived(*_moments(verts, tri, b_rows))
+        if not (hessian and row[0]):
+            return row, NO_HESSIAN
+        return row, _hessian(verts, tri, b_rows, m[:, 3], row[6])
 
     def gap(self, m: Array, search: float) -> float:
         """Smallest distance between A and B placed by m, capped at `search` (0 where they
@@ -206,10 +265,13 @@ def _shape(ref: tuple[str, str]) -> Shape:
 def _pair_rows(args: tuple) -> list[tuple]:
     ref_a, ref_b, scale_b, pos, quat, search = args
     k = _kernel(_shape(ref_a), _shape(ref_b), scale_b)
-    rows = [k.pair(m) for m in _pose_matrices(pos, quat)]
     if search <= 0:
-        return rows
-    return [r + ((0.0 if r[0] else k.gap(m, search)),) for r, m in zip(rows, _pose_matrices(pos, quat))]
+        return [k.pair(m) for m in _pose_matrices(pos, quat)]
+    out = []
+    for m in _pose_matrices(pos, quat):
+        row, h = k.expansion(m)
+        out.append(row + ((0.0 if row[0] else k.gap(m, search)), h))
+    return out
 
 
 def _plane_rows(args: tuple) -> list[tuple]:
@@ -272,16 +334,18 @@ def exact_pair_contacts(shape_a: Shape, shape_b: Shape, rel_pos: ArrayLike, rel_
     return _pack(_run_batched(_pair_rows, chunks, w))
 
 
-def exact_pair_contacts_and_gaps(shape_a: Shape, shape_b: Shape, rel_pos: ArrayLike,
-                                 rel_quat: ArrayLike, scale_b: float = 1.0, search: float = 0.05,
-                                 workers: int | None = None) -> tuple[ContactGeometry, Array]:
-    """`exact_pair_contacts` and, for the poses without contact, the gap between the meshes
-    capped at `search` (0 for contacts), in one pass over the worker pool."""
+def exact_pair_expansions(shape_a: Shape, shape_b: Shape, rel_pos: ArrayLike, rel_quat: ArrayLike,
+                          scale_b: float = 1.0, search: float = 0.05,
+                          workers: int | None = None) -> tuple[ContactGeometry, Array, Array]:
+    """`exact_pair_contacts`, the gap between the meshes of the poses without contact (capped
+    at `search`, 0 for contacts), and the Hessian (N, 6, 6) of V in B's pose change (zero
+    without contact), in one pass over the worker pool: what an expansion of V needs."""
     if search <= 0:
         raise ValueError(f"search must be positive (the largest gap reported), got {search}")
     chunks, w = _pair_chunks(shape_a, shape_b, rel_pos, rel_quat, scale_b, workers, search)
     rows = _run_batched(_pair_rows, chunks, w)
-    return _pack([r[:-1] for r in rows]), np.asarray([r[-1] for r in rows], float)
+    return (_pack([r[:-2] for r in rows]), np.asarray([r[-2] for r in rows], float),
+            np.asarray([r[-1] for r in rows], float).reshape(-1, 6, 6))
 
 
 def exact_plane_contacts(shape: Shape, normals: ArrayLike, distances: ArrayLike,
