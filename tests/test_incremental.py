@@ -154,18 +154,20 @@ def test_tolerance_zero_is_the_exact_backend():
 
 @pytest.mark.slow
 def test_the_expansion_keeps_a_collision_s_energy():
-    """Undamped, frictionless: total energy within 1e-3 with a tolerance of 0.05, evaluating
-    a fraction of the candidates (tolerance 0, a Boolean per candidate every step, keeps it to
-    2.4e-4 on this scene, measured 2026-12-17: `jaxdem bench energy --contact exact --side 2 --steps 3000`)."""
+    """Undamped, frictionless: total energy within 5e-4 with a tolerance of 0.2, evaluating a
+    fraction of the candidates: the expansion's force is the gradient of its V, and with the
+    exact Hessian a refresh changes V by a third-order remainder (measured 9e-5 on this scene;
+    a rank-one curvature drifted 1.5e-3 to 3.4e-3 at 0.2, and tolerance 0, a Boolean per
+    candidate every step, drifts 2.4e-4: docs/BENCHMARKS.md)."""
     from jaxdem.scenes import scene
 
     with jax.enable_x64(True):
-        sim = scene("collision", contact="exact", side=2, tolerance=0.05, workers=1)
+        sim = scene("collision", contact="exact", side=2, tolerance=0.2, workers=1)
         out = sim.run(3000, chunk=1000, log=lambda *_: None)
     e = np.asarray(out["kinetic"]) + np.asarray(out["elastic"])
     assert np.asarray(out["contacts_pp"]).sum() > 1000  # the grains met
     assert np.sum(out["refreshed"]) < 0.3 * np.sum(out["candidates"])
-    assert abs(e[-1] - e[0]) / e[0] < 1e-3
+    assert abs(e[-1] - e[0]) / e[0] < 5e-4
 
 
 @pytest.mark.slow
