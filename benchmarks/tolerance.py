@@ -72,9 +72,10 @@ def render(results: dict, meta: dict) -> str:
              "(tolerance 0) evaluation of the same state, over the contacts of either "
              "(missed / extra: contacts one has and the other not); energy drift: the undamped, "
              "frictionless collision of 8 grains (`jaxdem.scenes.collision`, side 2) over "
-             f"{meta['energy_steps']} steps with the same backend and tolerance. Hybrid: the "
-             "sand nets' classifier lets through the candidates with a contact probability of "
-             "at least 0.05; only those are resolved by incremental exact geometry.", ""]
+             f"{meta['energy_steps']} steps with the same backend and tolerance." +
+             (" Hybrid: the sand nets' classifier lets through the candidates with a contact "
+              "probability of at least 0.05; only those are resolved by incremental exact "
+              "geometry." if "hybrid" in meta["backends"] else ""), ""]
     for state, text in STATES.items():
         rows = [r for b in meta["backends"] for r in results.get(f"{state}/{b}", [])]
         if not rows:

@@ -151,7 +151,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--tol", type=float, default=0.0,
                    help="exact and hybrid backends (cundall, energy): evaluate a pair again only once it "
                         "has moved tol x its overlap depth since its last evaluation (0: every "
-                        "step; 0.05 keeps force errors under 1 %% on a dense packing)")
+                        "step; 0.3 keeps force errors under 0.1 %% on dense states)")
     b.add_argument("--tols", type=float, nargs="+", default=[0.0, 0.01, 0.02, 0.05, 0.1, 0.2],
                    help="tolerance: the tolerances measured")
     b.add_argument("--energy-steps", type=int, default=3000,
@@ -214,7 +214,7 @@ def _add_run_parser(sub: "argparse._SubParsersAction") -> None:
     r.add_argument("--tol", type=float, default=None,
                    help=f"exact backend ({taking('tol')}): evaluate a pair again only once it "
                         "has moved tol x its overlap depth since its last evaluation (default 0: "
-                        "every step; 0.05 keeps force errors under 1 %% on dense states)")
+                        "every step; 0.3 keeps force errors under 0.1 %% on dense states)")
     r.add_argument("--workers", type=_positive("--workers"), default=None,
                    help=f"exact backend ({taking('workers')}): manifold3d worker processes "
                         "(default 2)")
