@@ -120,7 +120,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--states", nargs="+", default=list(STATES), choices=list(STATES))
     ap.add_argument("--backends", nargs="+", default=["exact", "hybrid"], choices=["exact", "hybrid"])
-    ap.add_argument("--tols", type=float, nargs="+", default=[0.0, 0.01, 0.02, 0.05, 0.1, 0.2])
+    ap.add_argument("--tols", type=float, nargs="+", default=[0.0, 0.05, 0.1, 0.2, 0.3, 0.5])
     ap.add_argument("--steps", type=int, default=40)
     ap.add_argument("--energy-steps", type=int, default=3000)
     add_results_args(ap)

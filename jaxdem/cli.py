@@ -152,7 +152,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="exact and hybrid backends (cundall, energy): evaluate a pair again only once it "
                         "has moved tol x its overlap depth since its last evaluation (0: every "
                         "step; 0.3 keeps force errors under 0.1 %% on dense states)")
-    b.add_argument("--tols", type=float, nargs="+", default=[0.0, 0.01, 0.02, 0.05, 0.1, 0.2],
+    b.add_argument("--tols", type=float, nargs="+", default=[0.0, 0.05, 0.1, 0.2, 0.3, 0.5],
                    help="tolerance: the tolerances measured")
     b.add_argument("--energy-steps", type=int, default=3000,
                    help="tolerance: steps of the undamped 8-grain collision whose energy drift "
