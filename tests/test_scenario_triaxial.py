@@ -46,7 +46,7 @@ def test_compare_writes_a_table_and_plots(runs, tmp_path):
     assert main(["compare", str(a), str(other), "--out", str(tmp_path)]) == 2
 
 
-def test_a_run_shears_another_run_s_compacted_specimen(runs, tmp_path, quick_run):
+def test_a_run_shears_another_run_s_compacted_specimen(runs, tmp_path, quick_run, capsys):
     """`--set specimen=DIR` starts from DIR's compacted state itself (its first sample is that
     state), relaxes it and shears it; a specimen of other settings is refused by name."""
     import numpy as np
@@ -66,6 +66,7 @@ def test_a_run_shears_another_run_s_compacted_specimen(runs, tmp_path, quick_run
     assert m["porosity_isotropic"] == pytest.approx(specimen["porosity"], abs=0.01)
     assert m["axial_strain_final"] == pytest.approx(0.01, abs=0.005)
     assert not (out / "specimen").exists()
-    with pytest.raises(ValueError, match="density = dense"):
-        main(["run", "triaxial", "--preset", "quick", "--density", "loose", "--set",
-              f"specimen={src}", "--out", str(tmp_path / "loose")])
+    capsys.readouterr()
+    assert main(["run", "triaxial", "--preset", "quick", "--density", "loose", "--set",
+                 f"specimen={src}", "--out", str(tmp_path / "loose")]) != 0
+    assert "that specimen has density = dense, this run density = loose" in capsys.readouterr().err
