@@ -56,10 +56,10 @@ def test_a_re_evaluated_pair_equals_a_fresh_exact_evaluation():
 
 
 def test_between_evaluations_the_volume_follows_its_expansion():
-    """Second order: a step of 1e-3 d off the evaluated pose errs by far less than the
-    volume's first-order change; the derivative S = dV/du holds to that order; and the area
-    |S(du)| follows the step from the first evaluation on, by the lens's curvature (held at
-    the Boolean's area, it would miss all of its change)."""
+    """Second order with the Boolean's Hessian: a step of 1e-3 d off the evaluated pose errs
+    by under 1e-4 of the volume's change (measured 2e-6); the derivative S = dV/du holds to
+    that order; and the area |S(du)| follows the step to 1 % of its change from the first
+    evaluation on (measured 1e-3; held at the Boolean's area it would miss all of it)."""
     q0 = np.array([1.0, 0, 0, 0])
     x0 = np.array([0.90, 0.02, 0.01])
     du = np.array([-1e-3, 4e-4, 2e-4])
@@ -70,8 +70,8 @@ def test_between_evaluations_the_volume_follows_its_expansion():
     g = exact_pair_contact(SHAPE, SHAPE, x0, q0)
     assert walk[1]["refreshed"] == 0
     assert float(g.S @ du) == pytest.approx(v1 - v0, rel=0.05)  # dV/du = S
-    assert abs(walk[1]["volume"] - v1) < 0.05 * abs(v1 - v0)
-    assert abs(walk[1]["area"] - e1["area"]) < 0.2 * abs(e1["area"] - e0["area"])
+    assert abs(walk[1]["volume"] - v1) < 1e-4 * abs(v1 - v0)
+    assert abs(walk[1]["area"] - e1["area"]) < 0.01 * abs(e1["area"] - e0["area"])
 
 
 def test_a_closing_gap_is_evaluated_before_the_meshes_touch():
