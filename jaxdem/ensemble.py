@@ -1,10 +1,13 @@
-"""Ensembles: many runs of one scene in one compiled program, `jax.vmap` of a rollout over
-Model fields (friction, stiffness, damping, gravity, ...), e.g. 16 friction values.
+"""Ensembles: many runs of one scene in one compiled program over Model fields (friction,
+stiffness, damping, gravity, ...), e.g. 16 friction values.
 
-Every member starts from the Simulation's state and neighbour list and evolves its own: the
-neighbour-list update and the history carry-over are vmapped, so their `lax.cond`s become
-selects and each member pays a rebuild check's both branches every step. That is the price of
-one program; `ensemble_speedup` measures whether it pays against running members one by one.
+Every member starts from the Simulation's state and neighbour list and evolves its own. A
+`Simulation.rollout` runs its members with the member loop inside each step
+(`engine.rollout.members_rollout`): the neighbour-list rebuild and the springs' carry-over are
+decided once per step for the batch, so they cost only in steps where some member needs them
+(a vmapped whole run would turn their `lax.cond`s into selects that rebuild every member every
+step). Any other run function is vmapped whole. `ensemble_speedup` measures the ensemble
+against its members run one by one.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ import jax
 import jax.numpy as jnp
 
 from .engine.model import Model, State
+from .engine.rollout import Rollout
 
 
 def ensemble(run, model: Model, state: State, **fields) -> State:
@@ -29,6 +33,9 @@ def ensemble(run, model: Model, state: State, **fields) -> State:
     values = tuple(jnp.asarray(fields[k], model.get(k).dtype) for k in names)
     if len({v.shape[0] for v in values}) != 1:
         raise ValueError("every field needs the same number of members")
+
+    if isinstance(run, Rollout):
+        return run.members(model, tuple(names), values, state)
 
     def member(vals):
         return run(model.set(**dict(zip(names, vals))), state)

@@ -19,13 +19,16 @@ crosses such a point (measured in docs/BEYOND.md).
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import jax
 import jax.numpy as jnp
 
 from .model import Model, State
-from .step import carry_history, step
+from .step import advance, carry_history, complete, step
+
+REBUILD_MARGIN = 0.9  # the batch rebuilds a little inside the lists' own half-skin test, so
+# that no member's rebuild is skipped; a member whose own test is not met keeps its list
 
 def check_differentiable(model: Model) -> None:
     """Raise a ValueError naming the fix when a run of `model` has no derivative (a kernel
@@ -65,6 +68,87 @@ def rollout(model: Model, state: State, nbrs, steps: int, caps: tuple,
     need["drift"] = jnp.sqrt(need["drift"])
     need["neighbours"] = jnp.asarray(False) if nbrs is None else nbrs.did_buffer_overflow
     return state, nbrs, need
+
+
+def _broadcast(tree, members: int):
+    return jax.tree.map(lambda a: jnp.broadcast_to(a, (members,) + jnp.shape(a)), tree)
+
+
+def members_rollout(model: Model, names: tuple[str, ...], values: tuple, state: State, nbrs,
+                    steps: int, caps: tuple, skin: float, fixed: bool = False
+                    ) -> tuple[State, object, dict]:
+    """`rollout` of every member at once (Model fields `names` set to one entry of `values`
+    per member; each member from `state` and `nbrs`), with the member loop inside each step:
+    the neighbour-list update and the springs' carry-over run in one batch-level `lax.cond`,
+    only in steps where some member needs them (a member that does not keeps its own list, so
+    every member follows its own run), instead of a vmapped cond, which becomes a select and
+    rebuilds every member every step. Returns the final States, lists and needs, each with
+    a leading member axis."""
+    members = values[0].shape[0]
+
+    def member(vals) -> Model:
+        return model.set(**dict(zip(names, vals)))
+    carry = jax.vmap(lambda a, idx: carry_history(a, idx, model.n))
+    states = _broadcast(state, members)
+    pairs = nbrs is not None
+    if pairs:
+        nbrs = _broadcast(nbrs, members)
+        states = carry(states, nbrs.idx)
+    x0 = states.x
+    radius = (REBUILD_MARGIN * 0.5 * skin) ** 2
+
+    def align(s, nb):
+        if fixed or not pairs:
+            return s, nb
+        moved = jnp.sum((s.x - nb.origin[:, None, :] - nb.reference_position) ** 2, -1)
+        nb = jax.lax.cond(jnp.any(moved > radius), jax.vmap(lambda b, x: b.update(x)),
+                          lambda b, x: b, nb, s.x)
+        s = jax.lax.cond(jnp.any(s.hist_ij != nb.idx), carry, lambda a, _: a, s, nb.idx)
+        return s, nb
+
+    def body(carry, _):
+        s, nb, need = carry
+        s = jax.vmap(lambda vals, a: advance(member(vals), a))(values, s)
+        s, nb = align(s, nb)
+        s, _ = jax.vmap(lambda vals, a, b: complete(member(vals), a, b, caps, carried=pairs))(
+            values, s, nb)
+        need = {k: jnp.maximum(need[k], s.stats[f"need_{k}"]) for k, _ in caps} | {
+            "drift": jnp.maximum(need["drift"], jnp.max(jnp.sum((s.x - x0) ** 2, -1), -1))}
+        return (s, nb, need), None
+
+    zero = {k: jnp.zeros(members, jnp.int32) for k, _ in caps} | {"drift": jnp.zeros(members, x0.dtype)}
+    (states, nbrs, need), _ = jax.lax.scan(body, (states, nbrs, zero), None, length=steps)
+    need["drift"] = jnp.sqrt(need["drift"])
+    need["neighbours"] = jnp.zeros(members, bool) if not pairs else nbrs.did_buffer_overflow
+    return states, nbrs, need
+
+
+@dataclass(frozen=True, eq=False)  # hashed by identity: it holds arrays
+class Rollout:
+    """A run of `steps` steps on fixed neighbour slots and buffers (`Simulation.rollout`): a
+    pure function of (Model, State) for `jax.grad`, `jax.jvp` and `jax.vmap`, and `members`
+    for ensembles (`jaxdem.ensemble`). The final State's stats["overflow"] is True where a run
+    outgrew the buffers or list, or, with fixed pairs, drifted beyond `drift`."""
+
+    nbrs: object
+    steps: int
+    caps: tuple
+    skin: float
+    remat: bool = True
+    fixed: bool = False
+    drift: float = float("inf")
+
+    def __call__(self, model: Model, state: State) -> State:
+        final, _, need = rollout(model, state, self.nbrs, self.steps, self.caps, self.remat,
+                                 self.fixed)
+        return final.replace(stats={**final.stats, "overflow": overflowed(need, self.caps, self.drift)})
+
+    def members(self, model: Model, names: tuple[str, ...], values: tuple, state: State) -> State:
+        """Final States (leading axis: member) of the run with Model fields `names` set to one
+        entry of `values` per member (`members_rollout`)."""
+        final, _, need = members_rollout(model, names, values, state, self.nbrs, self.steps,
+                                         self.caps, self.skin, self.fixed)
+        return final.replace(stats={**final.stats, "overflow": overflowed(need, self.caps, self.drift)})
 
 
 def overflowed(need: dict, caps: tuple, max_drift: float = jnp.inf) -> jax.Array:

@@ -223,7 +223,7 @@ class Simulation:
         now by a forward run from the current state (grown until nothing overflows, then by
         `margin`). final.stats["overflow"] is True where a run at other inputs outgrew them, or,
         with `fixed` neighbour pairs (cheaper under vmap), moved more than half the skin."""
-        from .rollout import check_differentiable, overflowed, rollout
+        from .rollout import Rollout, check_differentiable, rollout
 
         check_differentiable(self.model)
         with jax.enable_x64(self.dtype == jnp.float64):
@@ -253,10 +253,7 @@ class Simulation:
         log(f"rollout of {steps} steps: buffers {self.capacity}, "
             f"{0 if nbrs is None else int(nbrs.idx.shape[1])} neighbour slots")
 
-        def run(model: Model, state: State) -> State:
-            final, _, need = rollout(model, state, nbrs, steps, caps, remat, fixed)
-            return final.replace(stats={**final.stats, "overflow": overflowed(need, caps, drift)})
-        return run
+        return Rollout(nbrs, steps, caps, self.skin, remat, fixed, drift)
 
     def _regrow(self, final: State, overflow: bool, need: dict[str, int], check, log,
                 where: str) -> bool:

@@ -215,10 +215,12 @@ def wall_forces(model: Model, state: State, omega: Array, caps: dict):
     return force, torque, reaction, hist_w, rows, stats
 
 
-def evaluate(model: Model, state: State, nbrs, caps: tuple = ()) -> tuple[State, dict]:
+def evaluate(model: Model, state: State, nbrs, caps: tuple = (),
+             carried: bool = False) -> tuple[State, dict]:
     """Forces at the current configuration (velocities as stored) into `state`, and the contact
     rows {"pp", "pb"} of the interactions the scene has; `caps`: the buffer capacities as
-    (name, size) pairs."""
+    (name, size) pairs; `carried`: the springs are aligned with nbrs' slots already (else they
+    are carried over here when the slots changed)."""
     cap = dict(caps)
     omega = angular_velocity(state.q, state.pi, model.inertia)
     force = jnp.broadcast_to(model.mass[:, None] * model.gravity, state.x.shape)
@@ -232,7 +234,8 @@ def evaluate(model: Model, state: State, nbrs, caps: tuple = ()) -> tuple[State,
             stats[k] = jnp.maximum(stats[k], v) if k.startswith("need_") else stats[k] + v
 
     if model.table.pair:
-        state = carry_history(state, nbrs.idx, model.n)
+        if not carried:
+            state = carry_history(state, nbrs.idx, model.n)
         f, t, hf, rows["pp"], diag, memory = pair_forces(model, state, nbrs.idx, omega, cap)
         force, torque = force + f, torque + t
         new.update(hist_f=hf, memory=memory)
@@ -247,23 +250,36 @@ def evaluate(model: Model, state: State, nbrs, caps: tuple = ()) -> tuple[State,
     return state.replace(force=force, torque=torque, stats=stats, **new), rows
 
 
+def advance(model: Model, state: State) -> State:
+    """The step's first half (1. above): walls' velocities from their controllers, half kick,
+    drift, free-rotor rotation; the forces are still the last evaluation's."""
+    h = model.dt
+    if model.n_walls:  # each wall's controller sets its velocity
+        state = state.replace(walls=replace(state.walls, v=walls.velocities(model.walls, state.walls, state.t)))
+    v = state.v + 0.5 * h * state.force / model.mass[:, None]
+    pi = state.pi + 0.5 * h * to_body(state.q, state.torque)
+    q, pi = free_rotation(state.q, pi, model.inertia, h)
+    return state.replace(x=state.x + h * v, q=q, v=v, pi=pi,
+                         walls=replace(state.walls, x=state.walls.x + h * state.walls.v))
+
+
+def complete(model: Model, state: State, nbrs, caps: tuple = (),
+             carried: bool = False) -> tuple[State, dict]:
+    """The step's second half (3. and 4.) on the updated neighbour list: evaluation and the
+    second half kick; `carried`: the springs are already aligned with the list's slots."""
+    h = model.dt
+    state, rows = evaluate(model, state, nbrs, caps, carried)
+    v = state.v + 0.5 * h * state.force / model.mass[:, None]
+    pi = state.pi + 0.5 * h * to_body(state.q, state.torque)
+    return state.replace(v=v, pi=pi, t=state.t + h, step=state.step + 1), rows
+
+
 def step(model: Model, state: State, nbrs, caps: tuple = (), fixed: bool = False):
     """Advance one time step; returns the new state, the updated neighbour list and the contact
     rows of the step's evaluation (`fixed`: the pairs as given, no update; the caller
     guarantees the skin covers the motion)."""
-    h = model.dt
-    if model.n_walls:  # each wall's controller sets its velocity
-        state = state.replace(walls=replace(state.walls, v=walls.velocities(model.walls, state.walls, state.t)))
-    m = model.mass[:, None]
-    v = state.v + 0.5 * h * state.force / m
-    pi = state.pi + 0.5 * h * to_body(state.q, state.torque)
-    x = state.x + h * v
-    q, pi = free_rotation(state.q, pi, model.inertia, h)
-    state = state.replace(x=x, q=q, v=v, pi=pi,
-                          walls=replace(state.walls, x=state.walls.x + h * state.walls.v))
+    state = advance(model, state)
     if model.table.pair and not fixed:
-        nbrs = nbrs.update(x)
-    state, rows = evaluate(model, state, nbrs, caps)
-    v = state.v + 0.5 * h * state.force / m
-    pi = state.pi + 0.5 * h * to_body(state.q, state.torque)
-    return state.replace(v=v, pi=pi, t=state.t + h, step=state.step + 1), nbrs, rows
+        nbrs = nbrs.update(state.x)
+    state, rows = complete(model, state, nbrs, caps)
+    return state, nbrs, rows
