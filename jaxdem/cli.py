@@ -122,9 +122,11 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--plots", default=None, help="directory for predicted-vs-exact PNGs")
     e.add_argument("--json", action="store_true")
     _add_run_parser(sub)
-    c = sub.add_parser("compare", help="side-by-side plots and a table of two runs' differences")
-    c.add_argument("a", help="run directory (metrics.json, series.npz)")
-    c.add_argument("b", help="run directory to compare with")
+    c = sub.add_parser("compare", help="runs of one scenario side by side: their curves overlaid "
+                                       "and a table of their metrics against the first run's")
+    c.add_argument("runs", nargs="+", metavar="RUN",
+                   help="two or more run directories (metrics.json; curves.npz or series.npz), "
+                        "the first the reference")
     c.add_argument("--out", required=True, help="directory for compare.md and the PNGs")
     b = sub.add_parser("bench", help="measure speed")
     b.add_argument("what", choices=["cundall", "gradients", "ensemble", "energy", "tolerance",
@@ -404,7 +406,7 @@ def _overrides(items: list[str]) -> dict:
 def cmd_compare(args: argparse.Namespace) -> int:
     from .compare import compare
 
-    path = compare(args.a, args.b, args.out)
+    path = compare(args.runs, args.out)
     print(path.read_text())
     return 0
 

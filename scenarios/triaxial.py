@@ -24,6 +24,7 @@ import jax
 import numpy as np
 
 from jaxdem import analysis
+from jaxdem.compare import write_curves
 from jaxdem.scenes import register_scene
 from jaxdem.shapes import sand
 
@@ -175,6 +176,8 @@ def run(backend: str = "neural", preset: str = "quick", out: str | Path = "out/t
                    **contact_summary(sim.contacts()), **rec.timing()}
         title = f"triaxial ({density}), {backend}, {cfg['n']} grains"
         shear_ser = {"axial": axial, "q_over_p": ratio, "ev": ev, "porosity": ser["porosity"][on]}
+        write_curves(out, axial, "axial strain", {"q_over_p": ratio, "volumetric_strain": ev,
+                                                   "porosity": ser["porosity"][on]})
         metrics["plots"] = [str(plot_series(shear_ser, [("q_over_p", "q / p"),
                                                         ("ev", "volumetric strain ln(V0/V)"),
                                                         ("porosity", "porosity")],

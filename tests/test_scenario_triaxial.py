@@ -3,6 +3,7 @@ physically sensible results; `jaxdem compare` of the two."""
 
 import json
 
+import numpy as np
 import pytest
 
 from jaxdem.cli import main
@@ -36,10 +37,17 @@ def test_triaxial_q_over_p_rises_then_levels_and_dense_dilates(runs):
 
 def test_compare_writes_a_table_and_plots(runs, tmp_path):
     a, b = runs["dense"][0], runs["loose"][0]
-    assert main(["compare", str(a), str(b), "--out", str(tmp_path)]) == 0
+    assert main(["compare", str(a), str(b), str(a), "--out", str(tmp_path)]) == 0
     text = (tmp_path / "compare.md").read_text()
     assert "q_over_p_peak" in text and (tmp_path / "compare.png").stat().st_size > 0
-    assert "| seed | 0 | 0 | 0 | – |" in text and "nan" not in text  # no relative change from 0
+    assert "| seed | 0 | 0 | 0 | – | – |" in text and "nan" not in text  # no relative change from 0
+    dense, loose = (json.loads((d / "metrics.json").read_text()) for d in (a, b))
+    rel = (loose["q_over_p_peak"] - dense["q_over_p_peak"]) / dense["q_over_p_peak"]
+    row = next(r for r in text.splitlines() if r.startswith("| q_over_p_peak |"))
+    assert row.split(" | ")[-2:] == [f"{rel:+.2%}", "+0.00% |"]
+    with np.load(a / "curves.npz") as z:  # the curves against axial strain, from 0 to 30 %
+        assert str(z["x_label"]) == "axial strain" and z["x"][-1] == pytest.approx(0.3, abs=0.02)
+        assert np.max(z["q_over_p"]) == pytest.approx(dense["q_over_p_peak"])
     other = tmp_path / "other"  # a run of another scenario
     other.mkdir()
     (other / "metrics.json").write_text(json.dumps({"scenario": "packing", "porosity": 0.4}))
