@@ -108,6 +108,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="regressor loss: errors of sqrt V and sqrt A relative to their true "
                         "value floored at this (unit frame, e.g. 0.003), so shallow contacts "
                         "weigh as much as deep ones")
+    t.add_argument("--patch", type=int, default=0, metavar="K",
+                   help="pp: add the radial overlaps of the two surfaces along K x K rays about "
+                        "the centre line to the features (e.g. 7), which resolve shallow "
+                        "contacts a few facets across; 0: the centre line's features only")
     t.add_argument("--net", choices=["regressor", "potential"], default="regressor",
                    help="pp: classifier + regressor (the paper's), or an energy-conserving "
                         "potential net (--reg-* sizes it; a Sobolev loss on V, S and G)")
@@ -250,7 +254,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         return _train_potential(args, ds, out, bundle, reg_w)
     cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
                       patience=args.patience, seed=args.seed, huber_delta=args.huber_delta,
-                      relative_floor=args.relative_floor,
+                      relative_floor=args.relative_floor, patch=args.patch,
                       cls=NetConfig(args.cls_width, args.cls_depth, args.activation),
                       reg=NetConfig(reg_w, args.reg_depth, args.activation))
     net, info = train(ds, cfg, ckpt=out / f"train_{args.kind}", progress=not args.quiet)
@@ -278,6 +282,9 @@ def _train_potential(args: argparse.Namespace, ds, out, bundle, width: int) -> i
 
     if args.kind != "pp":
         raise ValueError("--net potential is a particle-particle model: use --kind pp")
+    if args.patch:
+        raise ValueError("--patch adds features to the classifier and regressor nets: leave it "
+                         "out with --net potential")
     cfg = PotentialConfig(net=NetConfig(width, args.reg_depth, args.activation), epochs=args.epochs,
                           batch_size=args.batch_size, lr=args.lr, patience=args.patience,
                           seed=args.seed, grad_weight=args.grad_weight)

@@ -103,6 +103,27 @@ def test_train_evaluate_save_load(data, tmp_path):
 
 
 @pytest.mark.slow
+def test_patch_nets_train_save_and_load_with_their_patch(data, tmp_path):
+    """`jaxdem train --patch K`: pp nets on the centre line's features and a K x K patch of
+    radial overlaps; the bundle records K and restores nets that predict the same."""
+    root, s = data
+    ds, test = load_dataset(root / "pp"), load_dataset(root / "pp_test")
+    net, _ = train(ds, TrainConfig(epochs=3, patch=3, **FAST), progress=False)
+    assert net.patch == 3 and net.regressor.x_mean[...].shape == (22 + 9,)
+    assert evaluate(net, test)["accuracy"] > 90
+    ContactNets(s, {"pp": net}, {}).save(tmp_path / "nets")
+    meta = json.loads((tmp_path / "nets" / "meta.json").read_text())
+    assert meta["kinds"]["pp"]["patch"] == 3
+    back = ContactNets.load(tmp_path / "nets")
+    x = jnp.asarray(test.inputs[:100])
+    a, b = net.predict(net.features(x)), back.nets["pp"].predict(back.nets["pp"].features(x))
+    for k in a:
+        np.testing.assert_array_equal(np.asarray(a[k]), np.asarray(b[k]))
+    with pytest.raises(ValueError, match="for pp nets only"):
+        train(load_dataset(root / "pb"), TrainConfig(epochs=1, patch=3, **FAST), progress=False)
+
+
+@pytest.mark.slow
 def test_resumed_training_equals_uninterrupted(data, tmp_path):
     root, _ = data
     ds = load_dataset(root / "pb")

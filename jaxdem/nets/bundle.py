@@ -166,7 +166,8 @@ class ContactNets:
                 abstract = nnx.eval_shape(lambda: PotentialNet(p, nnx.Rngs(0), blank, blank_b))
             else:
                 c, r = NetConfig(**cfg["cls"]), NetConfig(**cfg["reg"])
-                abstract = nnx.eval_shape(lambda: ContactNet(kind, c, r, nnx.Rngs(0), blank, blank_b))
+                abstract = nnx.eval_shape(lambda: ContactNet(kind, c, r, nnx.Rngs(0), blank, blank_b,
+                                                             cfg.get("patch", 0)))
             gdef, state = nnx.split(abstract)
             nets[kind] = nnx.merge(gdef, io.restore(path / kind, state))
         out = cls(stored, nets, meta, stored_b, float(meta.get("scale_b", 1.0)))
@@ -240,7 +241,8 @@ def _cfgs(net) -> dict:
     """Architecture entries of one kind's net in meta.json."""
     if isinstance(net, PotentialNet):
         return {"net": "potential", "potential": _cfg(net.potential)}
-    return {"net": "regressor", "cls": _cfg(net.classifier), "reg": _cfg(net.regressor)}
+    return {"net": "regressor", "cls": _cfg(net.classifier), "reg": _cfg(net.regressor),
+            "patch": net.patch}
 
 
 def _cfg(mlp) -> dict:

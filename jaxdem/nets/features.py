@@ -7,6 +7,14 @@ rho_A + rho_B - r > 0 means the surfaces cross on the centre line (contact), h_A
 a plane normal to u separates them (no contact); the nets learn the band between instead of the
 meshes' fine relief.
 
+Patch features (pp, `patch` = k > 0): a shallow contact is only two or three of a 400-vertex
+mesh's facets across, so its volume depends on surface relief that values on the centre line
+do not show. The patch adds the radial overlap of the two surfaces along k x k rays from A's
+centroid, a gnomonic grid over a cap of half-angle PATCH_HALF_ANGLE about the centre line:
+rho_A(u) - t_B(u), where t_B is where the ray enters B (from B's table, a few fixed-point
+steps), floored at -PATCH_FLOOR. Their positive part integrated over the cap is the overlap
+volume seen from A's centroid, which the nets then only have to correct.
+
 Exact ray casts cost O(faces) per query, too slow inside a DEM step, so each shape carries a
 cube-map table: rho, h and the normal at the nodes of a (TABLE_N + 1)^2 grid on each of the six
 cube faces (gnomonic), bilinearly interpolated. Training and inference use the same table, so the
@@ -26,6 +34,9 @@ from ..quaternions import quat_to_matrix
 TABLE_N = 48  # cells per cube-face edge: ~1.9 degrees, finer than a 400-vertex mesh's facets
 CHANNELS = ("rho", "h", "nx", "ny", "nz")
 N_FEATURES = {"pp": 22, "pb": 6}
+PATCH_HALF_ANGLE = 25.0  # degrees: the cap covers the contact patches of off-centre contacts
+PATCH_FLOOR = 0.05  # unit frame: radial gaps below -PATCH_FLOOR carry no more information
+PATCH_STEPS = 3  # fixed-point steps for where a ray enters B (converged to ~1e-6 d_eq)
 _OTHER = np.array([[1, 2], [0, 2], [0, 1]])  # the two in-face axes of each major axis
 
 
@@ -147,11 +158,51 @@ def lookup(table: jax.Array, d: jax.Array) -> jax.Array:
         jnp.linalg.norm(nrm, axis=-1, keepdims=True), 1e-12)], axis=-1)
 
 
+def n_features(kind: str, patch: int = 0) -> int:
+    """Feature count of a kind's nets; pp with a k x k patch adds k^2."""
+    return N_FEATURES[kind] + (patch * patch if kind == "pp" else 0)
+
+
+def patch_rays(u: jax.Array, k: int) -> jax.Array:
+    """(…, k^2, 3) unit rays of a k x k gnomonic grid over the cap of half-angle
+    PATCH_HALF_ANGLE about unit u (…, 3), in a tangent frame fixed by u."""
+    g = np.tan(np.radians(PATCH_HALF_ANGLE)) * np.linspace(-1.0, 1.0, k)
+    a, b = (jnp.asarray(v.ravel(), u.dtype) for v in np.meshgrid(g, g, indexing="ij"))
+    ref = jnp.where(jnp.abs(u[..., :1]) < 0.9, jnp.asarray([1.0, 0.0, 0.0], u.dtype),
+                    jnp.asarray([0.0, 1.0, 0.0], u.dtype))
+    e1 = jnp.cross(u, ref)
+    e1 = e1 / jnp.linalg.norm(e1, axis=-1, keepdims=True)
+    e2 = jnp.cross(u, e1)
+    rays = u[..., None, :] + a[:, None] * e1[..., None, :] + b[:, None] * e2[..., None, :]
+    return rays / jnp.linalg.norm(rays, axis=-1, keepdims=True)
+
+
+def radial_overlaps(rel_pos: jax.Array, rot: jax.Array, table_a: jax.Array, table_b: jax.Array,
+                    k: int) -> jax.Array:
+    """(…, k^2) rho_A(u) - t_B(u) along the patch rays u (`patch_rays` about the centre line),
+    t_B the distance from A's centroid at which the ray enters B (B at rel_pos, rotated by rot,
+    both star-shaped about their centroids): positive where the surfaces overlap; floored at
+    -PATCH_FLOOR, and where a ray misses B."""
+    dist = jnp.linalg.norm(rel_pos, axis=-1, keepdims=True)
+    rays = patch_rays(rel_pos / jnp.maximum(dist, 1e-12), k)
+    ra = lookup(table_a, rays)[..., 0]
+    along = jnp.einsum("...ki,...i->...k", rays, rel_pos)
+    off = jnp.square(dist) - jnp.square(along)  # squared distance of B's centroid from the ray
+    t = ra
+    for _ in range(PATCH_STEPS):  # enter B where |t u - p| = rho_B of that direction in B's frame
+        w = jnp.einsum("...ki,...ij->...kj", t[..., None] * rays - rel_pos[..., None, :], rot)
+        rb = lookup(table_b, w / jnp.maximum(jnp.linalg.norm(w, axis=-1, keepdims=True), 1e-12))[..., 0]
+        disc = jnp.square(rb) - off
+        t = jnp.where(disc > 0, along - jnp.sqrt(jnp.maximum(disc, 1e-12)), ra + PATCH_FLOOR)
+    return jnp.maximum(ra - t, -PATCH_FLOOR)
+
+
 def pair_features(rel_pos: jax.Array, rel_quat: jax.Array, table_a: jax.Array,
-                  table_b: jax.Array | None = None) -> jax.Array:
-    """(…, 22) features of B's pose in A's unit frame: p (3), r (1), R(q) columns 0 and 1 (6),
-    rho_A, rho_B, h_A, h_B, radial gap, support gap (6), A's and B's crossing normals in A's
-    frame (3 + 3). B has A's table when table_b is None."""
+                  table_b: jax.Array | None = None, patch: int = 0) -> jax.Array:
+    """(…, 22 + patch^2) features of B's pose in A's unit frame: p (3), r (1), R(q) columns 0
+    and 1 (6), rho_A, rho_B, h_A, h_B, radial gap, support gap (6), A's and B's crossing
+    normals in A's frame (3 + 3), then the patch's radial overlaps (`radial_overlaps`). B has
+    A's table when table_b is None."""
     table_b = table_a if table_b is None else table_b
     r = quat_to_matrix(rel_quat / jnp.linalg.norm(rel_quat, axis=-1, keepdims=True))
     dist = jnp.linalg.norm(rel_pos, axis=-1, keepdims=True)
@@ -161,7 +212,10 @@ def pair_features(rel_pos: jax.Array, rel_quat: jax.Array, table_a: jax.Array,
     ra, ha, rb, hb = ta[..., 0], ta[..., 1], tb[..., 0], tb[..., 1]
     gaps = jnp.stack([ra, rb, ha, hb, ra + rb - dist[..., 0], ha + hb - dist[..., 0]], -1)
     nb = jnp.einsum("...ij,...j->...i", r, tb[..., 2:5])  # B's normal in A's frame
-    return jnp.concatenate([rel_pos, dist, r[..., :, 0], r[..., :, 1], gaps, ta[..., 2:5], nb], -1)
+    parts = [rel_pos, dist, r[..., :, 0], r[..., :, 1], gaps, ta[..., 2:5], nb]
+    if patch:
+        parts.append(radial_overlaps(rel_pos, r, table_a, table_b, patch))
+    return jnp.concatenate(parts, -1)
 
 
 def plane_features(normal: jax.Array, distance: jax.Array, table: jax.Array) -> jax.Array:

@@ -49,6 +49,7 @@ class TrainConfig:
     relative_floor: float | None = None  # regressor: errors of sqrt V and sqrt A relative to
     # their true value (floored at this, in unit-frame units), so shallow contacts weigh as
     # much as deep ones; None: in normalised units
+    patch: int = 0  # pp: k x k rays of radial overlaps added to the features (0: none)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -124,7 +125,7 @@ def train(ds: Dataset, cfg: TrainConfig = TrainConfig(), ckpt: str | Path | None
     cls_cfg, reg_cfg = cfg.cls or default_configs(kind)[0], cfg.reg or default_configs(kind)[1]
     shape = ds.shape
     net = ContactNet(kind, cls_cfg, reg_cfg, nnx.Rngs(cfg.seed),
-                     *pair_table(shape, ds.shape_b, ds.scale_b))
+                     *pair_table(shape, ds.shape_b, ds.scale_b), patch=cfg.patch)
     f, lab, y = features_targets(ds, net)
     tr, va = split_indices(len(f), cfg.holdout, cfg.seed)
     trc, vac = tr[lab[tr] == 1], va[lab[va] == 1]
