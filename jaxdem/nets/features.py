@@ -131,9 +131,8 @@ def pair_table(shape_a, shape_b=None, scale_b: float = 1.0, n: int = TABLE_N):
     return ta, scaled_table(tb, scale_b)
 
 
-def lookup(table: jax.Array, d: jax.Array) -> jax.Array:
-    """Bilinear table values (..., 5) along unit directions d (..., 3); the normal channels are
-    renormalised."""
+def _bilinear(table: jax.Array, d: jax.Array) -> jax.Array:
+    """Bilinear values (..., channels) of a (6, n+1, n+1, channels) table along unit d."""
     n = table.shape[1] - 1
     ad = jnp.abs(d)
     a = jnp.argmax(ad, axis=-1)
@@ -151,11 +150,22 @@ def lookup(table: jax.Array, d: jax.Array) -> jax.Array:
         return flat[base + (i0[..., 0] + di) * (n + 1) + i0[..., 1] + dj]
 
     wi, wj = w[..., 0:1], w[..., 1:2]
-    val = ((1 - wi) * (1 - wj) * at(0, 0) + wi * (1 - wj) * at(1, 0)
-           + (1 - wi) * wj * at(0, 1) + wi * wj * at(1, 1))
+    return ((1 - wi) * (1 - wj) * at(0, 0) + wi * (1 - wj) * at(1, 0)
+            + (1 - wi) * wj * at(0, 1) + wi * wj * at(1, 1))
+
+
+def lookup(table: jax.Array, d: jax.Array) -> jax.Array:
+    """Bilinear table values (..., 5) along unit directions d (..., 3); the normal channels are
+    renormalised."""
+    val = _bilinear(table, d)
     nrm = val[..., 2:5]
     return jnp.concatenate([val[..., :2], nrm / jnp.maximum(
         jnp.linalg.norm(nrm, axis=-1, keepdims=True), 1e-12)], axis=-1)
+
+
+def lookup_rho(table: jax.Array, d: jax.Array) -> jax.Array:
+    """The table's rho alone (...) along unit directions d (..., 3): a fifth of the gathers."""
+    return _bilinear(table[..., :1], d)[..., 0]
 
 
 def n_features(kind: str, patch: int = 0) -> int:
@@ -185,13 +195,13 @@ def radial_overlaps(rel_pos: jax.Array, rot: jax.Array, table_a: jax.Array, tabl
     -PATCH_FLOOR, and where a ray misses B."""
     dist = jnp.linalg.norm(rel_pos, axis=-1, keepdims=True)
     rays = patch_rays(rel_pos / jnp.maximum(dist, 1e-12), k)
-    ra = lookup(table_a, rays)[..., 0]
+    ra = lookup_rho(table_a, rays)
     along = jnp.einsum("...ki,...i->...k", rays, rel_pos)
     off = jnp.square(dist) - jnp.square(along)  # squared distance of B's centroid from the ray
     t = ra
     for _ in range(PATCH_STEPS):  # enter B where |t u - p| = rho_B of that direction in B's frame
         w = jnp.einsum("...ki,...ij->...kj", t[..., None] * rays - rel_pos[..., None, :], rot)
-        rb = lookup(table_b, w / jnp.maximum(jnp.linalg.norm(w, axis=-1, keepdims=True), 1e-12))[..., 0]
+        rb = lookup_rho(table_b, w / jnp.maximum(jnp.linalg.norm(w, axis=-1, keepdims=True), 1e-12))
         disc = jnp.square(rb) - off
         t = jnp.where(disc > 0, along - jnp.sqrt(jnp.maximum(disc, 1e-12)), ra + PATCH_FLOOR)
     return jnp.maximum(ra - t, -PATCH_FLOOR)
