@@ -60,3 +60,21 @@ def add_results_args(ap) -> None:
 def load_results(path: Path) -> dict:
     """The results kept in `path` so far ({} before the first)."""
     return json.loads(path.read_text()) if path.exists() else {}
+
+
+def fmt(v, digits: int = 3) -> str:
+    """A figure to `digits` decimals, or "–" where there is none."""
+    return "–" if v is None else f"{v:.{digits}f}"
+
+
+def band_table(results: dict, head: tuple[str, str], label) -> list[str]:
+    """Markdown rows of the fidelity audit's depth bands, one row per result: its label (two
+    cells, `label(result)`), then each band's force error and force share."""
+    bands = next(iter(results.values()))["bands"]
+    lines = [f"| {head[0]} | {head[1]} | " + " | ".join(f"{b['depth_from']:g}–{b['depth_to']:g}"
+                                                       for b in bands) + " |",
+             "|---|---|" + "---|" * len(bands)]
+    for r in results.values():
+        cells = [f"{fmt(b['force_error'], 2)} ({fmt(b['force_share'], 2)})" for b in r["bands"]]
+        lines.append(f"| {label(r)} | " + " | ".join(cells) + " |")
+    return lines + ["", "Cells: force error (force share)."]

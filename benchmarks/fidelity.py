@@ -16,7 +16,7 @@ import shlex
 import subprocess
 import sys
 
-from common import add_results_args, heading, load_results, save_json, write_section
+from common import add_results_args, band_table, fmt, heading, load_results, save_json, write_section
 
 MARK_BEGIN, MARK_END = "<!-- fidelity:start -->", "<!-- fidelity:end -->"
 STATES = {"packed": "the cached packing of 2400 grains at rest under the nets that made it",
@@ -34,10 +34,6 @@ def run(nets: str, state: str, threads: int) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def _f(v, digits: int = 3) -> str:
-    return "–" if v is None else f"{v:.{digits}f}"
-
-
 def render(results: dict, command: str) -> str:
     lines = heading(MARK_BEGIN, "## The nets against exact geometry on dense states", command) + [
              "Every candidate pair (bounding spheres overlapping) and wall row of the state, "
@@ -52,20 +48,14 @@ def render(results: dict, command: str) -> str:
                   "grain pairs / walls force error | normal error (deg) |",
               "|---|---|---|---|---|---|---|---|"]
     for r in results.values():
-        walls = _f(r["pb"]["force_error"]) if "pb" in r else "–"
+        walls = fmt(r["pb"]["force_error"]) if "pb" in r else "–"
         lines.append(f"| {r['nets']} | {r['state']} | {r['candidates']} | {r['flag_error']:.4f} | "
-                     f"{_f(r['volume_error'])} | **{_f(r['force_error'])}** | "
-                     f"{_f(r['pp']['force_error'])} / {walls} | {_f(r['normal_error_deg'], 2)} |")
-    bands = next(iter(results.values()))["bands"]
+                     f"{fmt(r['volume_error'])} | **{fmt(r['force_error'])}** | "
+                     f"{fmt(r['pp']['force_error'])} / {walls} | {fmt(r['normal_error_deg'], 2)} |")
     lines += ["", "By overlap depth 2V/A in units of d_eq (the exact contact's, or the nets' where "
-                  "only they see one); force share: the band's part of the exact force:", "",
-              "| nets | state | " + " | ".join(f"{b['depth_from']:g}–{b['depth_to']:g}"
-                                               for b in bands) + " |",
-              "|---|---|" + "---|" * len(bands)]
-    for r in results.values():
-        cells = [f"{_f(b['force_error'], 2)} ({_f(b['force_share'], 2)})" for b in r["bands"]]
-        lines.append(f"| {r['nets']} | {r['state']} | " + " | ".join(cells) + " |")
-    lines += ["", "Cells: force error (force share).", "", MARK_END]
+                  "only they see one); force share: the band's part of the exact force:", ""]
+    lines += band_table(results, ("nets", "state"), lambda r: f"{r['nets']} | {r['state']}")
+    lines += ["", MARK_END]
     return "\n".join(lines) + "\n"
 
 

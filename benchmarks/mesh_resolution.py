@@ -15,7 +15,7 @@ import argparse
 import shlex
 import sys
 
-from common import add_results_args, heading, load_results, save_json, write_section
+from common import add_results_args, band_table, fmt, heading, load_results, save_json, write_section
 
 MARK_BEGIN, MARK_END = "<!-- mesh_resolution:start -->", "<!-- mesh_resolution:end -->"
 
@@ -39,10 +39,6 @@ def compared(state: str, vertices: int, base: int, threads: int) -> dict:
     return {"state": state, "vertices": vertices, "base": base, **out}
 
 
-def _f(v, digits: int = 3) -> str:
-    return "–" if v is None else f"{v:.{digits}f}"
-
-
 def render(results: dict, command: str) -> str:
     lines = heading(MARK_BEGIN, "## How far the 400-vertex mesh is from its grain at rest", command)
     lines += ["Grain pairs of the state, exact geometry (manifold3d) on a finer mesh of the same "
@@ -53,16 +49,11 @@ def render(results: dict, command: str) -> str:
               "force error | normal error (deg) |", "|---|---|---|---|---|---|---|"]
     for r in results.values():
         lines.append(f"| {r['state']} | {r['vertices']} | {r['base']} | {r['flag_error']:.4f} | "
-                     f"{_f(r['volume_error'])} | **{_f(r['force_error'])}** | "
-                     f"{_f(r['normal_error_deg'], 2)} |")
-    bands = next(iter(results.values()))["bands"]
-    lines += ["", "| state | mesh / reference | " + " | ".join(
-        f"{b['depth_from']:g}–{b['depth_to']:g}" for b in bands) + " |",
-              "|---|---|" + "---|" * len(bands)]
-    for r in results.values():
-        cells = [f"{_f(b['force_error'], 2)} ({_f(b['force_share'], 2)})" for b in r["bands"]]
-        lines.append(f"| {r['state']} | {r['vertices']} / {r['base']} | " + " | ".join(cells) + " |")
-    lines += ["", "Cells: force error (force share).", "", MARK_END]
+                     f"{fmt(r['volume_error'])} | **{fmt(r['force_error'])}** | "
+                     f"{fmt(r['normal_error_deg'], 2)} |")
+    lines += [""] + band_table(results, ("state", "mesh / reference"),
+                               lambda r: f"{r['state']} | {r['vertices']} / {r['base']}")
+    lines += ["", MARK_END]
     return "\n".join(lines) + "\n"
 
 
