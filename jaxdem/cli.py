@@ -112,6 +112,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="pp: add the radial overlaps of the two surfaces along K x K rays about "
                         "the centre line to the features (e.g. 7), which resolve shallow "
                         "contacts a few facets across; 0: the centre line's features only")
+    t.add_argument("--patch-steps", type=int, default=None, metavar="N",
+                   help="--patch: fixed-point steps for where each ray enters the other grain "
+                        "(default 3; 1 costs half the table lookups)")
     t.add_argument("--net", choices=["regressor", "potential"], default="regressor",
                    help="pp: classifier + regressor (the paper's), or an energy-conserving "
                         "potential net (--reg-* sizes it; a Sobolev loss on V, S and G)")
@@ -255,6 +258,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
                       patience=args.patience, seed=args.seed, huber_delta=args.huber_delta,
                       relative_floor=args.relative_floor, patch=args.patch,
+                      **({} if args.patch_steps is None else {"patch_steps": args.patch_steps}),
                       cls=NetConfig(args.cls_width, args.cls_depth, args.activation),
                       reg=NetConfig(reg_w, args.reg_depth, args.activation))
     net, info = train(ds, cfg, ckpt=out / f"train_{args.kind}", progress=not args.quiet)

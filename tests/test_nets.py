@@ -108,13 +108,14 @@ def test_patch_nets_train_save_and_load_with_their_patch(data, tmp_path):
     radial overlaps; the bundle records K and restores nets that predict the same."""
     root, s = data
     ds, test = load_dataset(root / "pp"), load_dataset(root / "pp_test")
-    net, _ = train(ds, TrainConfig(epochs=3, patch=3, **FAST), progress=False)
-    assert net.patch == 3 and net.regressor.x_mean[...].shape == (22 + 9,)
+    net, _ = train(ds, TrainConfig(epochs=3, patch=3, patch_steps=1, **FAST), progress=False)
+    assert net.patch == 3 and net.patch_steps == 1 and net.regressor.x_mean[...].shape == (22 + 9,)
     assert evaluate(net, test)["accuracy"] > 90
     ContactNets(s, {"pp": net}, {}).save(tmp_path / "nets")
     meta = json.loads((tmp_path / "nets" / "meta.json").read_text())
-    assert meta["kinds"]["pp"]["patch"] == 3
+    assert meta["kinds"]["pp"]["patch"] == 3 and meta["kinds"]["pp"]["patch_steps"] == 1
     back = ContactNets.load(tmp_path / "nets")
+    assert back.nets["pp"].patch_steps == 1
     x = jnp.asarray(test.inputs[:100])
     a, b = net.predict(net.features(x)), back.nets["pp"].predict(back.nets["pp"].features(x))
     for k in a:

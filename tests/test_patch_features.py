@@ -66,4 +66,7 @@ def test_radial_overlaps_match_exact_ray_casts():
     np.testing.assert_allclose(got[~hit], -PATCH_FLOOR, atol=1e-6)  # rays that miss B
     f = np.asarray(pair_features(jnp.asarray(p), jnp.asarray(q), table, patch=k))
     np.testing.assert_allclose(f[:, 22:], got, atol=1e-5)
+    one = np.asarray(radial_overlaps(jnp.asarray(p), jnp.asarray(rot), table, table, k, steps=1))
+    assert np.median(np.abs(one - want)[close]) < 5e-3  # one step: near, not converged
+    assert np.max(np.abs(one - got)) > 1e-4
     np.testing.assert_array_equal(f[:, :22], np.asarray(pair_features(jnp.asarray(p), jnp.asarray(q), table)))

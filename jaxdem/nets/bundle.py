@@ -23,6 +23,7 @@ import numpy as np
 from flax import nnx
 
 from ..shapes import Shape
+from .features import PATCH_STEPS
 from .model import ContactNet, NetConfig
 from .potential import PotentialNet
 
@@ -167,7 +168,8 @@ class ContactNets:
             else:
                 c, r = NetConfig(**cfg["cls"]), NetConfig(**cfg["reg"])
                 abstract = nnx.eval_shape(lambda: ContactNet(kind, c, r, nnx.Rngs(0), blank, blank_b,
-                                                             cfg.get("patch", 0)))
+                                                             cfg.get("patch", 0),
+                                                             cfg.get("patch_steps", PATCH_STEPS)))
             gdef, state = nnx.split(abstract)
             nets[kind] = nnx.merge(gdef, io.restore(path / kind, state))
         out = cls(stored, nets, meta, stored_b, float(meta.get("scale_b", 1.0)))
@@ -242,7 +244,7 @@ def _cfgs(net) -> dict:
     if isinstance(net, PotentialNet):
         return {"net": "potential", "potential": _cfg(net.potential)}
     return {"net": "regressor", "cls": _cfg(net.classifier), "reg": _cfg(net.regressor),
-            "patch": net.patch}
+            "patch": net.patch, "patch_steps": net.patch_steps}
 
 
 def _cfg(mlp) -> dict:

@@ -36,7 +36,8 @@ CHANNELS = ("rho", "h", "nx", "ny", "nz")
 N_FEATURES = {"pp": 22, "pb": 6}
 PATCH_HALF_ANGLE = 25.0  # degrees: the cap covers the contact patches of off-centre contacts
 PATCH_FLOOR = 0.05  # unit frame: radial gaps below -PATCH_FLOOR carry no more information
-PATCH_STEPS = 3  # fixed-point steps for where a ray enters B (converged to ~1e-6 d_eq)
+PATCH_STEPS = 3  # default fixed-point steps for where a ray enters B (converged to ~1e-6 d_eq;
+# one step leaves an error of the order of the table's, which the nets absorb)
 _OTHER = np.array([[1, 2], [0, 2], [0, 1]])  # the two in-face axes of each major axis
 
 
@@ -188,18 +189,18 @@ def patch_rays(u: jax.Array, k: int) -> jax.Array:
 
 
 def radial_overlaps(rel_pos: jax.Array, rot: jax.Array, table_a: jax.Array, table_b: jax.Array,
-                    k: int) -> jax.Array:
+                    k: int, steps: int = PATCH_STEPS) -> jax.Array:
     """(…, k^2) rho_A(u) - t_B(u) along the patch rays u (`patch_rays` about the centre line),
     t_B the distance from A's centroid at which the ray enters B (B at rel_pos, rotated by rot,
     both star-shaped about their centroids): positive where the surfaces overlap; floored at
-    -PATCH_FLOOR, and where a ray misses B."""
+    -PATCH_FLOOR, and where a ray misses B; `steps` fixed-point steps from t_B = rho_A."""
     dist = jnp.linalg.norm(rel_pos, axis=-1, keepdims=True)
     rays = patch_rays(rel_pos / jnp.maximum(dist, 1e-12), k)
     ra = lookup_rho(table_a, rays)
     along = jnp.einsum("...ki,...i->...k", rays, rel_pos)
     off = jnp.square(dist) - jnp.square(along)  # squared distance of B's centroid from the ray
     t = ra
-    for _ in range(PATCH_STEPS):  # enter B where |t u - p| = rho_B of that direction in B's frame
+    for _ in range(steps):  # enter B where |t u - p| = rho_B of that direction in B's frame
         w = jnp.einsum("...ki,...ij->...kj", t[..., None] * rays - rel_pos[..., None, :], rot)
         rb = lookup_rho(table_b, w / jnp.maximum(jnp.linalg.norm(w, axis=-1, keepdims=True), 1e-12))
         disc = jnp.square(rb) - off
@@ -208,7 +209,8 @@ def radial_overlaps(rel_pos: jax.Array, rot: jax.Array, table_a: jax.Array, tabl
 
 
 def pair_features(rel_pos: jax.Array, rel_quat: jax.Array, table_a: jax.Array,
-                  table_b: jax.Array | None = None, patch: int = 0) -> jax.Array:
+                  table_b: jax.Array | None = None, patch: int = 0,
+                  patch_steps: int = PATCH_STEPS) -> jax.Array:
     """(…, 22 + patch^2) features of B's pose in A's unit frame: p (3), r (1), R(q) columns 0
     and 1 (6), rho_A, rho_B, h_A, h_B, radial gap, support gap (6), A's and B's crossing
     normals in A's frame (3 + 3), then the patch's radial overlaps (`radial_overlaps`). B has
@@ -224,7 +226,7 @@ def pair_features(rel_pos: jax.Array, rel_quat: jax.Array, table_a: jax.Array,
     nb = jnp.einsum("...ij,...j->...i", r, tb[..., 2:5])  # B's normal in A's frame
     parts = [rel_pos, dist, r[..., :, 0], r[..., :, 1], gaps, ta[..., 2:5], nb]
     if patch:
-        parts.append(radial_overlaps(rel_pos, r, table_a, table_b, patch))
+        parts.append(radial_overlaps(rel_pos, r, table_a, table_b, patch, patch_steps))
     return jnp.concatenate(parts, -1)
 
 

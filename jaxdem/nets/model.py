@@ -17,7 +17,7 @@ import jax.numpy as jnp
 from flax import nnx
 
 from ..numerics import safe_unit
-from .features import N_FEATURES, n_features, pair_features, plane_features
+from .features import N_FEATURES, PATCH_STEPS, n_features, pair_features, plane_features
 
 ACTIVATIONS = {"relu": nnx.relu, "tanh": jnp.tanh, "silu": nnx.silu, "gelu": nnx.gelu,
                "softplus": nnx.softplus}
@@ -65,16 +65,17 @@ class MLP(nnx.Module):
 class ContactNet(nnx.Module):
     """Classifier + regressor for one interaction kind ('pp' or 'pb'), with the direction
     table(s) its features need (pp between two shapes: B's table as `table_b`); pp `patch` = k
-    adds the k x k patch of radial overlaps to the features (`features.radial_overlaps`)."""
+    adds the k x k patch of radial overlaps to the features (`features.radial_overlaps`, with
+    `patch_steps` fixed-point steps)."""
 
     def __init__(self, kind: str, cls: NetConfig, reg: NetConfig, rngs: nnx.Rngs,
-                 table, table_b=None, patch: int = 0):
+                 table, table_b=None, patch: int = 0, patch_steps: int = PATCH_STEPS):
         if kind not in N_FEATURES:
             raise ValueError(f"unknown kind {kind!r}: use 'pp' or 'pb'")
         if patch < 0 or (patch and kind != "pp"):
             raise ValueError(f"patch={patch}: a patch of k x k rays (k >= 2) is for pp nets only; "
                              "0 for none")
-        self.kind, self.patch = kind, int(patch)
+        self.kind, self.patch, self.patch_steps = kind, int(patch), int(patch_steps)
         self.table_a = nnx.Variable(jnp.asarray(table, jnp.float32))
         self.table_b = None if table_b is None else nnx.Variable(jnp.asarray(table_b, jnp.float32))
         n_in = n_features(kind, self.patch)
@@ -85,7 +86,8 @@ class ContactNet(nnx.Module):
         """Raw inputs (pp: position 3 + quaternion 4; pb: normal 3 + distance 1) -> features."""
         if self.kind == "pp":
             tb = None if self.table_b is None else self.table_b[...]
-            return pair_features(x[..., :3], x[..., 3:7], self.table_a[...], tb, self.patch)
+            return pair_features(x[..., :3], x[..., 3:7], self.table_a[...], tb, self.patch,
+                                 self.patch_steps)
         return plane_features(x[..., :3], x[..., 3], self.table_a[...])
 
     def log_probs(self, feats: jax.Array) -> jax.Array:

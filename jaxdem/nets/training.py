@@ -23,7 +23,7 @@ import optax
 from flax import nnx
 
 from ..data import Dataset
-from .features import pair_table
+from .features import PATCH_STEPS, pair_table
 from .model import TARGETS, ContactNet, NetConfig, default_configs
 
 MAE_FEATURES = {"pp": ["volume", "area", "point_x", "point_y", "point_z",
@@ -50,6 +50,7 @@ class TrainConfig:
     # their true value (floored at this, in unit-frame units), so shallow contacts weigh as
     # much as deep ones; None: in normalised units
     patch: int = 0  # pp: k x k rays of radial overlaps added to the features (0: none)
+    patch_steps: int = PATCH_STEPS  # fixed-point steps of each ray's entry into B
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -125,7 +126,8 @@ def train(ds: Dataset, cfg: TrainConfig = TrainConfig(), ckpt: str | Path | None
     cls_cfg, reg_cfg = cfg.cls or default_configs(kind)[0], cfg.reg or default_configs(kind)[1]
     shape = ds.shape
     net = ContactNet(kind, cls_cfg, reg_cfg, nnx.Rngs(cfg.seed),
-                     *pair_table(shape, ds.shape_b, ds.scale_b), patch=cfg.patch)
+                     *pair_table(shape, ds.shape_b, ds.scale_b), patch=cfg.patch,
+                     patch_steps=cfg.patch_steps)
     f, lab, y = features_targets(ds, net)
     tr, va = split_indices(len(f), cfg.holdout, cfg.seed)
     trc, vac = tr[lab[tr] == 1], va[lab[va] == 1]
