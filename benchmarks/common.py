@@ -35,6 +35,16 @@ def write_section(path: Path, section: str, begin: str, end: str) -> None:
     path.write_text(text)
 
 
+def write_results(out: Path | None, results: dict, render, begin: str, end: str) -> None:
+    """Render `results` with the command line that made them into the marked section of `out`
+    (nothing without `out` or results)."""
+    import shlex
+    import sys
+
+    if out and results:
+        write_section(out, render(results, "python " + shlex.join(sys.argv)), begin, end)
+
+
 def heading(begin: str, title: str, command: str) -> list[str]:
     """The first lines of a marked section: its marker, title, command, machine and date."""
     return [begin, title, "", f"Command: `{command}`  ",

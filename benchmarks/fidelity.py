@@ -16,7 +16,8 @@ import shlex
 import subprocess
 import sys
 
-from common import add_results_args, band_table, fmt, heading, load_results, save_json, write_section
+from common import (add_results_args, band_table, fmt, heading, load_results, save_json,
+                    write_results)
 
 MARK_BEGIN, MARK_END = "<!-- fidelity:start -->", "<!-- fidelity:end -->"
 STATES = {"packed": "the cached packing of 2400 grains at rest under the nets that made it",
@@ -74,9 +75,7 @@ def main() -> int:
                 print(json.dumps({k: v for k, v in results[key].items() if k != "bands"}),
                       flush=True)
                 save_json(args.json, results)
-    if args.out:
-        write_section(args.out, render(results, "python " + shlex.join(sys.argv)), MARK_BEGIN,
-                      MARK_END)
+    write_results(args.out, results, render, MARK_BEGIN, MARK_END)
     return 0
 
 

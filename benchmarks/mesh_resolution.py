@@ -12,10 +12,10 @@ of the grain, rather than of its facets, can score against manifold3d on the 400
 from __future__ import annotations
 
 import argparse
-import shlex
 import sys
 
-from common import add_results_args, band_table, fmt, heading, load_results, save_json, write_section
+from common import (add_results_args, band_table, fmt, heading, load_results, save_json,
+                    write_results)
 
 MARK_BEGIN, MARK_END = "<!-- mesh_resolution:start -->", "<!-- mesh_resolution:end -->"
 
@@ -71,9 +71,7 @@ def main() -> int:
             results[key] = compared(args.state, v, args.base, args.threads)
             print(key, {k: results[key][k] for k in ("volume_error", "force_error")}, flush=True)
             save_json(args.json, results)
-    if args.out:
-        write_section(args.out, render(results, "python " + shlex.join(sys.argv)), MARK_BEGIN,
-                      MARK_END)
+    write_results(args.out, results, render, MARK_BEGIN, MARK_END)
     return 0
 
 

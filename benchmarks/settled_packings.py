@@ -13,11 +13,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import shlex
 import sys
 from pathlib import Path
 
-from common import add_results_args, heading, load_results, save_json, write_section
+from common import add_results_args, heading, load_results, save_json, write_results
 
 MARK_BEGIN, MARK_END = "<!-- settled_packings:start -->", "<!-- settled_packings:end -->"
 D_EQ, SIDE, N = 0.01, 0.1, 2400
@@ -78,9 +77,7 @@ def main() -> int:
                           "settle_steps": legs[-1]["step"], "at_rest": prog.get("at_rest", True)}
         print(json.dumps(results[model]), flush=True)
         save_json(args.json, results)
-    if args.out and results:
-        write_section(args.out, render(results, "python " + shlex.join(sys.argv)), MARK_BEGIN,
-                      MARK_END)
+    write_results(args.out, results, render, MARK_BEGIN, MARK_END)
     return 0
 
 
