@@ -76,7 +76,9 @@ def profile(nets: str | None) -> dict:
         cand = ok & (jnp.linalg.norm(s.x[j] - s.x[i], axis=-1) < m.r_bound[i] + m.r_bound[j])
         _, at, _ = compact(cand, cap["candidates"])
         rel, q_rel = relative_pose(s.x[i][at], s.q[i][at], s.x[j][at], s.q[j][at], m.d_eq[i][at])
-        feats = net.features(jnp.concatenate([rel, q_rel], -1).astype(jnp.float32))
+        pose = jnp.concatenate([rel, q_rel], -1).astype(jnp.float32)
+        feats = net.features(pose, patch=False)
+        c = cap["contacts"]
         steps = 50
         scan = jax.jit(lambda st, n_: jax.lax.scan(
             lambda c, _: (step(m, *c, caps)[:2], None), (st, n_), None, length=steps)[0])
@@ -89,9 +91,11 @@ def profile(nets: str | None) -> dict:
             "evaluate (all forces)": _median_time(jax.jit(lambda st, n_: evaluate(m, st, n_, caps)), s, nb),
             "pair forces": _median_time(jax.jit(lambda st, idx: pair_forces(m, st, idx, omega, cap)), s, nb.idx),
             "wall forces": _median_time(jax.jit(lambda st: wall_forces(m, st, omega, cap)), s),
-            "features (candidate buffer)": _median_time(jax.jit(lambda r, q: net.features(jnp.concatenate([r, q], -1).astype(jnp.float32))), rel, q_rel),
+            "features (candidate buffer)": _median_time(jax.jit(lambda x: net.features(x, patch=False)), pose),
             "classifier (candidate buffer)": _median_time(jax.jit(lambda f: net.log_probs(f)), feats),
-            "regressor (contact buffer)": _median_time(jax.jit(lambda f: net.regress(f)), feats[: cap["contacts"]]),
+            "patch features (contact buffer)": _median_time(jax.jit(net.with_patch), pose[:c], feats[:c]),
+            "regressor (contact buffer)": _median_time(jax.jit(lambda f: net.regress(f)),
+                                                       net.with_patch(pose[:c], feats[:c])),
         }
     return {"seconds": t, "caps": cap, "neighbour_slots": int(nb.idx.shape[1]),
             "rebuilds_in_benchmark": "rare: the packing is at rest (rebuild when a grain moves skin/2)"}

@@ -115,6 +115,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--patch-steps", type=int, default=None, metavar="N",
                    help="--patch: fixed-point steps for where each ray enters the other grain "
                         "(default 3; 1 costs half the table lookups)")
+    t.add_argument("--keep-classifier", action="store_true",
+                   help="train the regressor alone and keep the classifier of the nets already "
+                        "in --out (e.g. a copy of shipped nets): the patch is the regressor's")
     t.add_argument("--net", choices=["regressor", "potential"], default="regressor",
                    help="pp: classifier + regressor (the paper's), or an energy-conserving "
                         "potential net (--reg-* sizes it; a Sobolev loss on V, S and G)")
@@ -255,13 +258,18 @@ def cmd_train(args: argparse.Namespace) -> int:
     reg_w = args.reg_width or (128 if args.kind == "pp" else 64)
     if args.net == "potential":
         return _train_potential(args, ds, out, bundle, reg_w)
+    kept = _kept_classifier(bundle, args.kind, out) if args.keep_classifier else None
     cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
                       patience=args.patience, seed=args.seed, huber_delta=args.huber_delta,
                       relative_floor=args.relative_floor, patch=args.patch,
                       **({} if args.patch_steps is None else {"patch_steps": args.patch_steps}),
                       cls=NetConfig(args.cls_width, args.cls_depth, args.activation),
-                      reg=NetConfig(reg_w, args.reg_depth, args.activation))
+                      reg=NetConfig(reg_w, args.reg_depth, args.activation),
+                      fit_classifier=kept is None)
     net, info = train(ds, cfg, ckpt=out / f"train_{args.kind}", progress=not args.quiet)
+    if kept is not None:
+        net.classifier = kept
+        info["classifier"] = "kept from the nets this training started from"
     nets = dict(bundle.nets) if bundle else {}
     meta = dict(bundle.meta) if bundle else {}
     nets[args.kind] = net
@@ -273,11 +281,24 @@ def cmd_train(args: argparse.Namespace) -> int:
     ContactNets(ds.shape, nets, meta, ds.shape_b, ds.scale_b).save(out)
     (out / f"epochs_{args.kind}.json").write_text(json.dumps(history, indent=1))
     last = history[-1] if history else {}
+    nll = ("kept" if info["best_val_nll"] is None else f"{info['best_val_nll']:.5f} (epoch "
+           f"{info['best_epoch']['cls']})")
     print(f"{args.kind} nets -> {out}: {info['epochs_run']} epochs, best held-out classifier NLL "
-          f"{info['best_val_nll']:.5f} and regressor loss {info['best_val_reg']:.5f} (epochs "
-          f"{info['best_epoch'].get('cls')}, {info['best_epoch']['reg']}), last epoch "
-          f"{last.get('seconds', 0):.2f} s")
+          f"{nll}, regressor loss {info['best_val_reg']:.5f} (epoch {info['best_epoch']['reg']}), "
+          f"last epoch {last.get('seconds', 0):.2f} s")
     return 0
+
+
+def _kept_classifier(bundle, kind: str, out):
+    """The classifier of `kind` in the bundle at --out, for --keep-classifier."""
+    from .nets.model import ContactNet
+
+    net = None if bundle is None else bundle.nets.get(kind)
+    if not isinstance(net, ContactNet):
+        raise ValueError(f"--keep-classifier keeps the {kind} classifier of the nets in {out}, "
+                         f"which holds none: copy nets with one there first (e.g. "
+                         f"cp -r jaxdem/nets/pretrained/sand {out})")
+    return net.classifier
 
 
 def _train_potential(args: argparse.Namespace, ds, out, bundle, width: int) -> int:

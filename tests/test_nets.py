@@ -102,6 +102,28 @@ def test_train_evaluate_save_load(data, tmp_path):
         back.predict_plane(jnp.array([0.0, 0.0, 1.0]), jnp.array(0.4))
 
 
+def _neural_backend_adds_the_patch_on_contacts_only(net, inputs: np.ndarray) -> None:
+    """The backend's split path (base features and classifier on every candidate, the patch
+    on the predicted contacts) gives what the nets predict from the full features."""
+    from flax import nnx
+
+    from jaxdem.contact.neural import pair_kind
+
+    x = jnp.asarray(inputs, jnp.float32)
+    n = len(inputs)
+    gdef, params = nnx.split(net)
+    zero, ident = jnp.zeros((n, 3)), jnp.tile(jnp.array([1.0, 0.0, 0.0, 0.0]), (n, 1))
+    out, src, live, *_ = pair_kind(gdef, params, zero, ident, x[:, :3], x[:, 3:], jnp.ones(n),
+                                   jnp.ones(n, bool), jnp.zeros(n, bool), (n, n))
+    full = net.predict(net.features(x))
+    np.testing.assert_array_equal(np.asarray(net.with_patch(x, net.features(x, patch=False))),
+                                  np.asarray(net.features(x)))
+    rows = np.asarray(live)
+    assert rows.sum() == int(np.sum(np.asarray(full["flag"]) > 0.5)) > 0
+    np.testing.assert_allclose(np.asarray(out["volume"])[rows],
+                               np.asarray(full["volume"])[np.asarray(src)[rows]], rtol=1e-5, atol=1e-9)
+
+
 @pytest.mark.slow
 def test_patch_nets_train_save_and_load_with_their_patch(data, tmp_path):
     """`jaxdem train --patch K`: pp nets on the centre line's features and a K x K patch of
@@ -110,7 +132,9 @@ def test_patch_nets_train_save_and_load_with_their_patch(data, tmp_path):
     ds, test = load_dataset(root / "pp"), load_dataset(root / "pp_test")
     net, _ = train(ds, TrainConfig(epochs=3, patch=3, patch_steps=1, **FAST), progress=False)
     assert net.patch == 3 and net.patch_steps == 1 and net.regressor.x_mean[...].shape == (22 + 9,)
+    assert net.classifier.x_mean[...].shape == (22,)  # the classifier reads the base features
     assert evaluate(net, test)["accuracy"] > 90
+    _neural_backend_adds_the_patch_on_contacts_only(net, test.inputs[:200])
     ContactNets(s, {"pp": net}, {}).save(tmp_path / "nets")
     meta = json.loads((tmp_path / "nets" / "meta.json").read_text())
     assert meta["kinds"]["pp"]["patch"] == 3 and meta["kinds"]["pp"]["patch_steps"] == 1

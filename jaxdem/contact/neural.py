@@ -2,9 +2,9 @@
 
 Pairs of one kind (object species a, cue species b): B's pose in A's unit frame
 (p = R_A^T (x_B - x_A) / d_A, q_rel = conj(q_A) q_B) -> candidates compacted into a buffer ->
-features and classifier there -> predicted contacts compacted into a second buffer -> the
-regressor only there (docs/PHYSICS.md §4) -> fields scaled back (V d^3, A d^2, point d) and rotated into
-the world. Planes: the wall's solid side {(x - p_w) . n_w <= 0} seen from the particle is
+base features and classifier there -> predicted contacts compacted into a second buffer -> the
+patch features (nets that have them) and the regressor only there (docs/PHYSICS.md §4) ->
+fields scaled back (V d^3, A d^2, point d) and rotated into the world. Planes: the wall's solid side {(x - p_w) . n_w <= 0} seen from the particle is
 {y . n >= dist} with n = -R^T n_w and dist = (x - p_w) . n_w / d; candidates (wall within the
 bounding sphere) are compacted by the engine, so particles far from every wall cost nothing.
 """
@@ -40,13 +40,14 @@ def relative_pose(x_a: Array, q_a: Array, x_b: Array, q_b: Array, d_a: Array) ->
     return rel, quat_mul(quat_conj(q_a), q_b)
 
 
-def _candidate_features(net, x_a: Array, q_a: Array, x_b: Array, q_b: Array, d_a: Array,
-                        mask: Array, cap: int) -> tuple[Array, Array, Array]:
-    """The masked pairs compacted into `cap` rows: (their slots, live rows, their features)."""
+def _candidate_poses(x_a: Array, q_a: Array, x_b: Array, q_b: Array, d_a: Array, mask: Array,
+                     cap: int, dtype) -> tuple[Array, Array, Array]:
+    """The masked pairs compacted into `cap` rows: (their slots, live rows, the nets' raw
+    inputs: B's pose in A's unit frame, an idle pose on padding rows)."""
     _, at, live = compact(mask, cap)
     rel, q_rel = relative_pose(x_a[at], q_a[at], x_b[at], q_b[at], d_a[at])
     pose = jnp.where(live[:, None], jnp.concatenate([rel, q_rel], -1), _IDLE)
-    return at, live, net.features(pose.astype(net.table_a[...].dtype))
+    return at, live, pose.astype(dtype)
 
 
 def contact_probability(graphdef, params, x_a: Array, q_a: Array, x_b: Array, q_b: Array,
@@ -54,8 +55,8 @@ def contact_probability(graphdef, params, x_a: Array, q_a: Array, x_b: Array, q_
     """The classifier's contact probability of each masked pair (P,), zero at the others:
     evaluated on the masked pairs compacted into `cap` rows."""
     net = nnx.merge(graphdef, params)
-    at, live, feats = _candidate_features(net, x_a, q_a, x_b, q_b, d_a, mask, cap)
-    p = jnp.exp(net.log_probs(feats)[..., 1]).astype(x_a.dtype)
+    at, live, pose = _candidate_poses(x_a, q_a, x_b, q_b, d_a, mask, cap, net.table_a[...].dtype)
+    p = jnp.exp(net.log_probs(net.features(pose, patch=False))[..., 1]).astype(x_a.dtype)
     return jnp.zeros(mask.shape[0], x_a.dtype).at[jnp.where(live, at, mask.shape[0])].set(
         p, mode="drop")
 
@@ -68,12 +69,14 @@ def pair_kind(graphdef, params, x_a: Array, q_a: Array, x_b: Array, q_b: Array, 
     spheres overlap); pairs whose verdict max(p, 1 - p) is below `confidence` are kept in the
     buffer too and flagged, for the exact fallback to decide."""
     net = nnx.merge(graphdef, params)
-    at_c, live_c, feats = _candidate_features(net, x_a, q_a, x_b, q_b, d_a, mask, caps[0])
+    at_c, live_c, pose = _candidate_poses(x_a, q_a, x_b, q_b, d_a, mask, caps[0],
+                                          net.table_a[...].dtype)
+    feats = net.features(pose, patch=False)
     log_p = net.log_probs(feats)[..., 1]
     unsure = live_c & (jnp.abs(jnp.exp(log_p) - 0.5) < confidence - 0.5)
     contact = live_c & ((log_p > jnp.log(0.5)) | sure[at_c] | unsure)
     _, at_k, live_k = compact(contact, caps[1])
-    pred = net.regress(feats[at_k])
+    pred = net.regress(net.with_patch(pose[at_k], feats[at_k]))
     src = at_c[at_k]
     out = {k: v.astype(x_a.dtype) for k, v in
            _fields(pred, x_a[src], quat_to_matrix(q_a[src]), d_a[src]).items()}

@@ -208,6 +208,13 @@ def radial_overlaps(rel_pos: jax.Array, rot: jax.Array, table_a: jax.Array, tabl
     return jnp.maximum(ra - t, -PATCH_FLOOR)
 
 
+def patch_features(rel_pos: jax.Array, rel_quat: jax.Array, table_a: jax.Array,
+                   table_b: jax.Array | None, k: int, steps: int = PATCH_STEPS) -> jax.Array:
+    """(…, k^2) the patch part of `pair_features` alone (B has A's table when table_b is None)."""
+    r = quat_to_matrix(rel_quat / jnp.linalg.norm(rel_quat, axis=-1, keepdims=True))
+    return radial_overlaps(rel_pos, r, table_a, table_a if table_b is None else table_b, k, steps)
+
+
 def pair_features(rel_pos: jax.Array, rel_quat: jax.Array, table_a: jax.Array,
                   table_b: jax.Array | None = None, patch: int = 0,
                   patch_steps: int = PATCH_STEPS) -> jax.Array:

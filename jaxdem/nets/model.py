@@ -17,7 +17,8 @@ import jax.numpy as jnp
 from flax import nnx
 
 from ..numerics import safe_unit
-from .features import N_FEATURES, PATCH_STEPS, n_features, pair_features, plane_features
+from .features import (N_FEATURES, PATCH_STEPS, n_features, pair_features, patch_features,
+                       plane_features)
 
 ACTIVATIONS = {"relu": nnx.relu, "tanh": jnp.tanh, "silu": nnx.silu, "gelu": nnx.gelu,
                "softplus": nnx.softplus}
@@ -65,8 +66,10 @@ class MLP(nnx.Module):
 class ContactNet(nnx.Module):
     """Classifier + regressor for one interaction kind ('pp' or 'pb'), with the direction
     table(s) its features need (pp between two shapes: B's table as `table_b`); pp `patch` = k
-    adds the k x k patch of radial overlaps to the features (`features.radial_overlaps`, with
-    `patch_steps` fixed-point steps)."""
+    adds the k x k patch of radial overlaps to the regressor's features
+    (`features.radial_overlaps`, with `patch_steps` fixed-point steps). The classifier sees the
+    base features alone: it runs on every candidate, and the patch's ray lookups are worth
+    their cost only on the contacts whose geometry the regressor resolves."""
 
     def __init__(self, kind: str, cls: NetConfig, reg: NetConfig, rngs: nnx.Rngs,
                  table, table_b=None, patch: int = 0, patch_steps: int = PATCH_STEPS):
@@ -78,20 +81,32 @@ class ContactNet(nnx.Module):
         self.kind, self.patch, self.patch_steps = kind, int(patch), int(patch_steps)
         self.table_a = nnx.Variable(jnp.asarray(table, jnp.float32))
         self.table_b = None if table_b is None else nnx.Variable(jnp.asarray(table_b, jnp.float32))
-        n_in = n_features(kind, self.patch)
-        self.classifier = MLP(n_in, 2, cls, rngs)
-        self.regressor = MLP(n_in, len(TARGETS[kind]), reg, rngs)
+        self.classifier = MLP(N_FEATURES[kind], 2, cls, rngs)
+        self.regressor = MLP(n_features(kind, self.patch), len(TARGETS[kind]), reg, rngs)
 
-    def features(self, x: jax.Array) -> jax.Array:
-        """Raw inputs (pp: position 3 + quaternion 4; pb: normal 3 + distance 1) -> features."""
+    def features(self, x: jax.Array, patch: bool = True) -> jax.Array:
+        """Raw inputs (pp: position 3 + quaternion 4; pb: normal 3 + distance 1) -> features;
+        `patch` False: the base features alone (what the classifier reads)."""
         if self.kind == "pp":
-            tb = None if self.table_b is None else self.table_b[...]
-            return pair_features(x[..., :3], x[..., 3:7], self.table_a[...], tb, self.patch,
-                                 self.patch_steps)
+            return pair_features(x[..., :3], x[..., 3:7], self.table_a[...], self._table_b(),
+                                 self.patch if patch else 0, self.patch_steps)
         return plane_features(x[..., :3], x[..., 3], self.table_a[...])
 
+    def with_patch(self, x: jax.Array, base: jax.Array) -> jax.Array:
+        """The base features `base` of raw inputs x completed by the patch (the regressor's
+        input), for the rows the classifier found in contact."""
+        if not self.patch:
+            return base
+        return jnp.concatenate([base, patch_features(x[..., :3], x[..., 3:7], self.table_a[...],
+                                                     self._table_b(), self.patch,
+                                                     self.patch_steps)], -1)
+
+    def _table_b(self) -> jax.Array | None:
+        return None if self.table_b is None else self.table_b[...]
+
     def log_probs(self, feats: jax.Array) -> jax.Array:
-        return jax.nn.log_softmax(self.classifier.raw(feats), axis=-1)
+        """Log probabilities of {no contact, contact} from base (or full) features."""
+        return jax.nn.log_softmax(self.classifier.raw(feats[..., :N_FEATURES[self.kind]]), axis=-1)
 
     def regress(self, feats: jax.Array) -> dict[str, jax.Array]:
         """Contact fields in the unit frame (same names as the exact geometry), without the

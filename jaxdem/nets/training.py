@@ -84,9 +84,10 @@ def split_indices(n: int, holdout: float, seed: int) -> tuple[np.ndarray, np.nda
 
 
 def _set_normalisation(net: ContactNet, f: np.ndarray, lab: np.ndarray, y: np.ndarray) -> None:
-    for mlp in (net.classifier, net.regressor):
-        mlp.x_mean[...] = jnp.asarray(f.mean(0))
-        mlp.x_std[...] = jnp.asarray(f.std(0) + 1e-6)
+    for mlp in (net.classifier, net.regressor):  # the classifier reads the leading columns
+        n = mlp.x_mean[...].shape[0]
+        mlp.x_mean[...] = jnp.asarray(f[:, :n].mean(0))
+        mlp.x_std[...] = jnp.asarray(f[:, :n].std(0) + 1e-6)
     yc = y[lab == 1]
     net.regressor.y_mean[...] = jnp.asarray(yc.mean(0))
     net.regressor.y_std[...] = jnp.asarray(yc.std(0) + 1e-6)
@@ -200,7 +201,8 @@ def train(ds: Dataset, cfg: TrainConfig = TrainConfig(), ckpt: str | Path | None
     bar.close()
     net = nnx.merge(gdef, nnx.State({**best["reg"], "classifier": best["cls"]["classifier"]}), rest)
     info = {"config": {**cfg.to_dict(), "cls": cls_cfg.to_dict(), "reg": reg_cfg.to_dict()},
-            "epochs_run": state["epoch"], "best_val_nll": state["best"]["cls"],
+            "epochs_run": state["epoch"],
+            "best_val_nll": state["best"]["cls"] if cfg.fit_classifier else None,
             "best_val_reg": state["best"]["reg"],
             "best_epoch": {k: 1 + int(np.argmin([h[f"val_{'nll' if k == 'cls' else 'reg'}"]
                                                  for h in state["history"]])) for k in parts},
