@@ -130,3 +130,16 @@ def test_cli_bench_fidelity_on_the_packed_state(capsys):
     assert m["contacts"] == m["pp"]["contacts"] + m["pb"]["contacts"]
     assert sum(b["contacts"] for b in m["bands"]) == m["contacts"]
     assert 0 < m["flag_error"] < 0.2 and 0.01 < m["force_error"] < 2
+
+
+def test_patch_regressor_cuts_the_force_error_at_rest():
+    """The shipped patch tier against its base tier (same classifier and wall nets) on the small
+    cached packing, both against manifold3d: the patch regressor's grain-pair force error is
+    under half the base one's (0.29 against 0.88 when measured), the walls' identical."""
+    from jaxdem.bench import fidelity
+
+    kw = dict(state="packed", n=60, side=0.04)
+    base, patch = fidelity(nets="sand-fast", **kw), fidelity(nets="sand-fast-patch", **kw)
+    assert patch["pp"]["force_error"] < 0.5 * base["pp"]["force_error"]
+    assert patch["pp"]["force_error"] < 0.45 and patch["volume_error"] < base["volume_error"]
+    assert patch["pb"]["force_error"] == base["pb"]["force_error"]

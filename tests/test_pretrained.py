@@ -15,18 +15,23 @@ from jaxdem.shapes import bolt, sand, sphere
 
 SHAPES = {"sphere": lambda: sphere(400), "sand": lambda: sand(400, seed=0), "bolt": lambda: bolt(1000),
           "sand-fast": lambda: sand(400, seed=0),  # smaller nets for the same grain
-          "sand-potential": lambda: sand(400, seed=0)}  # the energy-conserving pp model
+          "sand-potential": lambda: sand(400, seed=0),  # the energy-conserving pp model
+          "sand-patch": lambda: sand(400, seed=0),  # patch regressors for states at rest
+          "sand-fast-patch": lambda: sand(400, seed=0)}
 # Bounds on 2,000 fresh pp / 1,000 pb samples: the full-size test set's metrics (docs/BENCHMARKS.md)
 # minus a few standard errors of a sample this small.
 FLOORS = {"sphere": {"pp": (99.0, 3e-3), "pb": (99.2, 1.5e-3)},
           "sand": {"pp": (98.4, 1.0e-2), "pb": (99.5, 1.5e-3)},
           "bolt": {"pp": (98.0, 2.5e-2), "pb": (99.5, 2e-3)},
           "sand-fast": {"pp": (98.4, 1.8e-2), "pb": (99.5, 4e-3)},
-          "sand-potential": {"pp": (97.5, 1.4e-2), "pb": (99.5, 4e-3)}}
+          "sand-potential": {"pp": (97.5, 1.4e-2), "pb": (99.5, 4e-3)},
+          "sand-patch": {"pp": (98.4, 9e-3), "pb": (99.5, 1.5e-3)},
+          "sand-fast-patch": {"pp": (98.4, 1.3e-2), "pb": (99.5, 4e-3)}}
 
 
 def test_all_shipped_and_small():
-    assert available_pretrained() == ["bolt", "sand", "sand-fast", "sand-potential", "sphere"]
+    assert available_pretrained() == ["bolt", "sand", "sand-fast", "sand-fast-patch", "sand-patch",
+                                      "sand-potential", "sphere"]
     size = sum(f.stat().st_size for f in PRETRAINED_DIR.rglob("*") if f.is_file())
     assert size < 20e6
     with pytest.raises(ValueError, match="no shipped nets named"):
@@ -118,7 +123,7 @@ def test_nets_directory_layout():
 def test_shipped_nets_are_found_by_shape():
     from jaxdem.nets.bundle import pretrained_for
 
-    assert [pretrained_for(make()) for make in SHAPES.values()] == ["sphere", "sand", "bolt", "sand", "sand"]
+    assert [pretrained_for(make()) for make in SHAPES.values()] == ["sphere", "sand", "bolt"] + ["sand"] * 4
     assert pretrained_for(sand(400, seed=1)) is None  # another grain: no nets
 
 

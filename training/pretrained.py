@@ -11,6 +11,8 @@ Steps (each a `jaxdem` command; finished steps are skipped on a rerun, and the c
   5. final nets: pp on paper + guided data, pb on paper data
   6. evaluation on the test data; the nets, their metrics and this recipe are copied into
      jaxdem/nets/pretrained/<shape>/
+Variants train other nets on the same data; patch variants (PATCHED) start from shipped nets
+and train a patch regressor beside their classifier on the paper and shallow-sampler data.
 Datasets go to data/ (never committed), work files to out/pretrained/<shape>/.
 """
 
@@ -51,6 +53,18 @@ VARIANTS = {"sand-fast": ("sand", {
         "pb": ["--epochs", "40", "--batch-size", "512", "--lr", "3e-3", "--patience", "10",
                "--cls-width", "16", "--cls-depth", "3", "--reg-width", "32", "--reg-depth", "3",
                "--huber-delta", "0.1"]})}
+# Patch regressors (docs/PHYSICS.md §4, "Patch features") beside the classifier and wall nets of a
+# shipped tier, trained on the paper data and the shallow sampler's with errors relative to the
+# true value: the accurate end of the trade for states at rest
+PATCHED = {
+    "sand-patch": ("sand", ["--epochs", "40", "--batch-size", "512", "--lr", "2e-3",
+                            "--patience", "10", "--reg-width", "128", "--huber-delta", "0.1",
+                            "--relative-floor", "0.003", "--patch", "9", "--patch-steps", "1"]),
+    "sand-fast-patch": ("sand-fast", ["--epochs", "40", "--batch-size", "512", "--lr", "3e-3",
+                                      "--patience", "10", "--reg-width", "64", "--reg-depth", "3",
+                                      "--huber-delta", "0.1", "--relative-floor", "0.003",
+                                      "--patch", "7", "--patch-steps", "1"])}
+SHALLOW = {"pp_shallow_s3": (3, 300_000), "pp_shallow_t1002": (1002, 50_000)}
 GUIDE = ["--epochs", "12", "--batch-size", "512", "--lr", "2e-3", "--cls-width", "128",
          "--reg-width", "64"]
 
@@ -123,6 +137,35 @@ def make(name: str) -> dict:
     return ship(name, nets, report, r.steps)
 
 
+def make_patched(name: str) -> dict:
+    """A patch variant: the shipped nets it starts from, copied, with a new pp regressor."""
+    start, train = PATCHED[name]
+    base = VARIANTS.get(start, (start,))[0]
+    r, shape = Recipe(name), SHAPES[base]
+    for part, kind, seed, n, extra in (("pp_s1", "pp", 1, SIZES["pp"], []),
+                                       ("pp_t1001", "pp", 1001, SIZES["pp_test"], []),
+                                       ("pb_t1001", "pb", 1001, SIZES["pb_test"], []),
+                                       *((p, "pp", sd, k, ["--sampler", "shallow"])
+                                         for p, (sd, k) in SHALLOW.items())):
+        r.run(f"data_{part}", ["dataset", *shape, "--kind", kind, "--samples", str(n), "--seed",
+                               str(seed), *extra, "--out", rel(data_dir(base, part)),
+                               "--workers", "2", "--quiet"])
+    nets = r.work / "nets"
+    if not (nets / "meta.json").exists():  # the classifier and the wall nets are kept
+        shutil.copytree(ROOT / "jaxdem" / "nets" / "pretrained" / start, nets)
+    r.run("train_pp", ["train", "--data", rel(data_dir(base, "pp_s1")),
+                       rel(data_dir(base, "pp_shallow_s3")), "--kind", "pp", "--out", rel(nets),
+                       *train, "--keep-classifier", "--quiet"])
+    report = json.loads(r.run("evaluate", ["evaluate", "--nets", rel(nets), "--data",
+                                           rel(data_dir(base, "pp_t1001")), rel(data_dir(base, "pb_t1001")),
+                                           "--plots", rel(r.work / "plots"), "--json"], capture=True))
+    shallow = json.loads(r.run("evaluate_shallow", ["evaluate", "--nets", rel(nets), "--data",
+                                                    rel(data_dir(base, "pp_shallow_t1002")), "--json"],
+                               capture=True))
+    report["pp_shallow"] = shallow["pp"]
+    return ship(name, nets, report, r.steps)
+
+
 def ship(name: str, nets: Path, report: dict, steps: dict) -> dict:
     """Copy the nets (weights, normalisation, shape, epoch logs) into the package with their recipe."""
     dest = ROOT / "jaxdem" / "nets" / "pretrained" / name
@@ -145,9 +188,9 @@ def ship(name: str, nets: Path, report: dict, steps: dict) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("shapes", nargs="+", choices=sorted(SHAPES) + sorted(VARIANTS))
+    ap.add_argument("shapes", nargs="+", choices=sorted(SHAPES) + sorted(VARIANTS) + sorted(PATCHED))
     for name in ap.parse_args().shapes:
-        make(name)
+        make_patched(name) if name in PATCHED else make(name)
 
 
 if __name__ == "__main__":
