@@ -30,11 +30,14 @@ PAPER = {"sphere": {"pp": (99.25, 3.10e-3), "pb": (99.73, 2.41e-3)},
          "sand": {"pp": (96.29, 1.73e-2), "pb": (99.48, 4.66e-3)},
          "bolt": {"pp": (94.87, 4.79e-2), "pb": (99.12, 1.33e-2)}}
 TARGET = {("sand", "pp"): (99.0, 5e-3), ("sand", "pb"): (99.8, 1.5e-3),
+          ("sand-patch", "pp"): (99.0, 5e-3), ("sand-patch", "pb"): (99.8, 1.5e-3),
           ("sphere", "pp"): (99.7, None), ("bolt", "pp"): (97.5, 1.5e-2)}
-NAMES = ("sphere", "sand", "bolt", "sand-fast")
-BASE = {"sand-fast": "sand"}  # smaller nets on the base shape's data (training/pretrained.py VARIANTS)
-ORDER = ["data_pp_s1", "data_pb_s1", "data_pp_t1001", "data_pb_t1001", "guide", "data_pp_guided",
-         "train_pp", "train_pb", "evaluate"]
+NAMES = ("sphere", "sand", "bolt", "sand-fast", "sand-patch", "sand-fast-patch")
+# other nets on the base shape's data (training/pretrained.py VARIANTS and PATCHED)
+BASE = {"sand-fast": "sand", "sand-patch": "sand", "sand-fast-patch": "sand"}
+ORDER = ["data_pp_s1", "data_pb_s1", "data_pp_t1001", "data_pb_t1001", "data_pp_shallow_s3",
+         "data_pp_shallow_t1002", "guide", "data_pp_guided", "train_pp", "train_pb", "evaluate",
+         "evaluate_shallow"]
 
 
 def evaluate(name: str) -> tuple[str, dict]:
@@ -66,7 +69,7 @@ def render(results: dict) -> str:
              "Accuracy over all poses; MAE over true contacts, mean over the features (pp: volume, "
              "area, point 3, normal 3; pb: volume, area, point 3), unit-size frame, as the paper's "
              "Fig. 14.", "",
-             "| shape | kind | accuracy % | paper % | mean MAE | paper MAE | target |",
+             "| nets | kind | accuracy % | paper % | mean MAE | paper MAE | target |",
              "|---|---|---:|---:|---:|---:|---|"]
     for name in NAMES:
         for kind in ("pp", "pb"):
@@ -74,7 +77,7 @@ def render(results: dict) -> str:
             pa, pm = PAPER[BASE.get(name, name)][kind]
             lines.append(f"| {name} | {kind} | {r['accuracy']:.2f} | {pa:.2f} | {r['mae_mean']:.2e} | "
                          f"{pm:.2e} | {verdict(name, kind, r['accuracy'], r['mae_mean'])} |")
-    lines += ["", "Per-feature MAE:", "", "| shape | kind | " + " | ".join(
+    lines += ["", "Per-feature MAE:", "", "| nets | kind | " + " | ".join(
         ["volume", "area", "point x", "point y", "point z", "normal x", "normal y", "normal z"]) + " |",
         "|---|---|" + "---:|" * 8]
     for name in NAMES:
@@ -102,7 +105,7 @@ def render(results: dict) -> str:
         steps = meta["recipe"]["steps"]
         for step, s in sorted(steps.items(), key=lambda kv: ORDER.index(kv[0])):
             shared = f" (made by the {BASE[name]} recipe)" if name in BASE and not step.startswith(
-                ("train", "evaluate")) else ""
+                ("train", "evaluate")) and step in results[BASE[name]]["meta"]["recipe"]["steps"] else ""
             lines.append(f"- {step}: `{s['command']}` — {s['seconds']:.0f} s{shared}")
         lines.append(f"- check: `{results[name]['command']}`")
         lines.append("")

@@ -6,40 +6,68 @@ Every member starts from the Simulation's state and neighbour list and evolves i
 (`engine.rollout.members_rollout`): the neighbour-list rebuild and the springs' carry-over are
 decided once per step for the batch, so they cost only in steps where some member needs them
 (a vmapped whole run would turn their `lax.cond`s into selects that rebuild every member every
-step). Any other run function is vmapped whole. `ensemble_speedup` measures the ensemble
-against its members run one by one.
+step). Any other run function is vmapped whole. With `devices` the members are split over
+devices (`shard_map` over a one-axis mesh "members"): each device runs its share as above and
+decides its own rebuilds, and members do not interact, so the results are those of one
+device. `ensemble_speedup` measures the ensemble against its members run one by one.
 """
 
 from __future__ import annotations
 
 import time
 
+from collections.abc import Sequence
+
 import jax
 import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, PartitionSpec
 
 from .engine.model import Model, State
 from .engine.rollout import Rollout
 
 
-def ensemble(run, model: Model, state: State, **fields) -> State:
+def ensemble(run, model: Model, state: State, devices: int | Sequence | None = None,
+             **fields) -> State:
     """Final States (leading axis: member) of `run` (from `Simulation.rollout`) with the Model
-    fields given as arrays of one value per member, e.g. ensemble(run, m, s, mu=mus)."""
+    fields given as arrays of one value per member, e.g. ensemble(run, m, s, mu=mus).
+    devices: a device count (the first of `jax.devices()`) or list of devices to split the
+    members over, in equal shares; None: one device."""
     if not fields:
         raise ValueError("give at least one Model field per member, e.g. mu=jnp.linspace(0.1, 0.6, 16)")
     bad = [k for k in fields if k != "wall_mu" and not hasattr(model, k)]
     if bad:
         raise ValueError(f"Model has no field(s) {bad}")
-    names = list(fields)
+    names = tuple(fields)
     values = tuple(jnp.asarray(fields[k], model.get(k).dtype) for k in names)
     if len({v.shape[0] for v in values}) != 1:
         raise ValueError("every field needs the same number of members")
 
-    if isinstance(run, Rollout):
-        return run.members(model, tuple(names), values, state)
+    def members(vals: tuple) -> State:
+        if isinstance(run, Rollout):
+            return run.members(model, names, vals, state)
+        return jax.vmap(lambda v: run(model.set(**dict(zip(names, v))), state))(vals)
 
-    def member(vals):
-        return run(model.set(**dict(zip(names, vals))), state)
-    return jax.vmap(member)(values)
+    if devices is None:
+        return members(values)
+    mesh = member_mesh(devices, values[0].shape[0])
+    spec = PartitionSpec("members")
+    return jax.shard_map(members, mesh=mesh, in_specs=(spec,), out_specs=spec,
+                         check_vma=False)(values)
+
+
+def member_mesh(devices: int | Sequence, members: int) -> Mesh:
+    """A one-axis mesh "members" over `devices` (a count of `jax.devices()`, or a list), which
+    must divide the member count."""
+    devs = list(jax.devices()[:devices]) if isinstance(devices, int) else list(devices)
+    if isinstance(devices, int) and (devices < 1 or devices > len(jax.devices())):
+        raise ValueError(f"devices={devices}: this process has {len(jax.devices())} device(s) "
+                         "(on a CPU, XLA_FLAGS=--xla_force_host_platform_device_count=N before "
+                         "jax is imported makes N)")
+    if members % len(devs):
+        raise ValueError(f"{members} members do not split evenly over {len(devs)} devices: "
+                         f"give a multiple of {len(devs)} members")
+    return Mesh(np.asarray(devs), ("members",))
 
 
 def ensemble_speedup(run, model: Model, state: State, repeats: int = 3, **fields) -> dict:

@@ -133,13 +133,14 @@ def test_cli_bench_fidelity_on_the_packed_state(capsys):
 
 
 def test_patch_regressor_cuts_the_force_error_at_rest():
-    """The shipped patch tier against its base tier (same classifier and wall nets) on the small
-    cached packing, both against manifold3d: the patch regressor's grain-pair force error is
-    under half the base one's (0.29 against 0.88 when measured), the walls' identical."""
+    """The shipped fast patch tier against the fast tier it starts from (same classifier) on
+    the small cached packing, both against manifold3d: the patch regressor's grain-pair force
+    error is under half the fast tier's (0.29 against 0.88 when measured), and its wall model,
+    taken from `sand`, errs less than the fast tier's."""
     from jaxdem.bench import fidelity
 
     kw = dict(state="packed", n=60, side=0.04)
     base, patch = fidelity(nets="sand-fast", **kw), fidelity(nets="sand-fast-patch", **kw)
     assert patch["pp"]["force_error"] < 0.5 * base["pp"]["force_error"]
     assert patch["pp"]["force_error"] < 0.45 and patch["volume_error"] < base["volume_error"]
-    assert patch["pb"]["force_error"] == base["pb"]["force_error"]
+    assert patch["pb"]["force_error"] < base["pb"]["force_error"]

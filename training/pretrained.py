@@ -53,17 +53,20 @@ VARIANTS = {"sand-fast": ("sand", {
         "pb": ["--epochs", "40", "--batch-size", "512", "--lr", "3e-3", "--patience", "10",
                "--cls-width", "16", "--cls-depth", "3", "--reg-width", "32", "--reg-depth", "3",
                "--huber-delta", "0.1"]})}
-# Patch regressors (docs/PHYSICS.md §4, "Patch features") beside the classifier and wall nets of a
-# shipped tier, trained on the paper data and the shallow sampler's with errors relative to the
-# true value: the accurate end of the trade for states at rest
+# Patch regressors (docs/PHYSICS.md §4, "Patch features") beside the classifier of a shipped
+# tier, trained on the paper data and the shallow sampler's with errors relative to the true
+# value: the accurate end of the trade for states at rest. Per variant: the tier whose nets it
+# starts from, the nets whose wall model it takes (a wall row is cheap, so the most accurate
+# one), and the pp training options.
 PATCHED = {
-    "sand-patch": ("sand", ["--epochs", "40", "--batch-size", "512", "--lr", "2e-3",
-                            "--patience", "10", "--reg-width", "128", "--huber-delta", "0.1",
-                            "--relative-floor", "0.003", "--patch", "9", "--patch-steps", "1"]),
-    "sand-fast-patch": ("sand-fast", ["--epochs", "40", "--batch-size", "512", "--lr", "3e-3",
-                                      "--patience", "10", "--reg-width", "64", "--reg-depth", "3",
-                                      "--huber-delta", "0.1", "--relative-floor", "0.003",
-                                      "--patch", "7", "--patch-steps", "1"])}
+    "sand-patch": ("sand", "sand", [
+        "--epochs", "40", "--batch-size", "512", "--lr", "2e-3", "--patience", "10",
+        "--reg-width", "128", "--huber-delta", "0.1", "--relative-floor", "0.003",
+        "--patch", "9", "--patch-steps", "1"]),
+    "sand-fast-patch": ("sand-fast", "sand", [
+        "--epochs", "40", "--batch-size", "512", "--lr", "3e-3", "--patience", "10",
+        "--reg-width", "64", "--reg-depth", "3", "--huber-delta", "0.1",
+        "--relative-floor", "0.003", "--patch", "7", "--patch-steps", "1"])}
 SHALLOW = {"pp_shallow_s3": (3, 300_000), "pp_shallow_t1002": (1002, 50_000)}
 GUIDE = ["--epochs", "12", "--batch-size", "512", "--lr", "2e-3", "--cls-width", "128",
          "--reg-width", "64"]
@@ -137,9 +140,19 @@ def make(name: str) -> dict:
     return ship(name, nets, report, r.steps)
 
 
+def start_nets(start: str, walls: str, out: Path) -> None:
+    """The shipped nets `start` with the wall model of `walls`, saved to `out`."""
+    from jaxdem.nets import ContactNets, pretrained
+
+    a, w = pretrained(start), pretrained(walls)
+    meta = {k: v for k, v in a.meta.items() if k not in ("recipe", "test_metrics")}
+    meta["training"] = {**a.meta["training"], "pb": w.meta["training"]["pb"]}
+    ContactNets(a.shape, {"pp": a.nets["pp"], "pb": w.nets["pb"]}, meta).save(out)
+
+
 def make_patched(name: str) -> dict:
     """A patch variant: the shipped nets it starts from, copied, with a new pp regressor."""
-    start, train = PATCHED[name]
+    start, walls, train = PATCHED[name]
     base = VARIANTS.get(start, (start,))[0]
     r, shape = Recipe(name), SHAPES[base]
     for part, kind, seed, n, extra in (("pp_s1", "pp", 1, SIZES["pp"], []),
@@ -151,8 +164,8 @@ def make_patched(name: str) -> dict:
                                str(seed), *extra, "--out", rel(data_dir(base, part)),
                                "--workers", "2", "--quiet"])
     nets = r.work / "nets"
-    if not (nets / "meta.json").exists():  # the classifier and the wall nets are kept
-        shutil.copytree(ROOT / "jaxdem" / "nets" / "pretrained" / start, nets)
+    if not (nets / "meta.json").exists():  # the pp classifier is kept
+        start_nets(start, walls, nets)
     r.run("train_pp", ["train", "--data", rel(data_dir(base, "pp_s1")),
                        rel(data_dir(base, "pp_shallow_s3")), "--kind", "pp", "--out", rel(nets),
                        *train, "--keep-classifier", "--quiet"])
