@@ -270,6 +270,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     if kept is not None:
         net.classifier = kept
         info["classifier"] = "kept from the nets this training started from"
+        info["config"]["cls"] = {"width": int(kept.out.in_features), "depth": len(kept.hidden),
+                                 "activation": kept.activation}
     nets = dict(bundle.nets) if bundle else {}
     meta = dict(bundle.meta) if bundle else {}
     nets[args.kind] = net

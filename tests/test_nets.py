@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from flax import nnx
 
 from jaxdem.cli import main
 from jaxdem.data import concat_datasets, generate_dataset, load_dataset
@@ -182,10 +183,37 @@ def test_cli_train_and_evaluate(data, tmp_path, capsys):
         assert (tmp_path / "plots" / f"{kind}.png").stat().st_size > 1000
     assert len(json.loads((out / "epochs_pp.json").read_text())) == 2
     assert main(["train", "--data", str(root / "pb"), "--kind", "pp", "--out", str(out)]) == 2
+    _keep_classifier(root, out, tmp_path, capsys)
     back = ContactNets.load(out)
     assert back.shape is not None and back.shape.hash == back.shape_hash  # the mesh travels along
     assert main(["evaluate", "--nets", "no-such-nets", "--data", str(root / "pb")]) == 2
     assert "neither a nets directory nor shipped nets" in capsys.readouterr().err
+
+
+def _keep_classifier(root, out, tmp_path, capsys) -> None:
+    """`jaxdem train --patch 3 --keep-classifier`: a new patch regressor beside the classifier
+    of the nets in --out, whose weights and recorded size are kept; refused where --out holds
+    no classifier, naming the fix."""
+    before = ContactNets.load(out).nets["pp"].classifier
+    assert main(["train", "--data", str(root / "pp"), "--kind", "pp", "--out", str(out),
+                 "--epochs", "1", "--patch", "3", "--keep-classifier", "--quiet"]) == 2
+    assert "holds a training run with other settings" in capsys.readouterr().err
+    import shutil
+
+    shutil.rmtree(out / "train_pp")  # the run above, of other settings, is not resumed
+    assert main(["train", "--data", str(root / "pp"), "--kind", "pp", "--out", str(out),
+                 "--epochs", "1", "--batch-size", "64", "--patch", "3", "--cls-width", "8",
+                 "--keep-classifier", "--quiet"]) == 0
+    after = ContactNets.load(out)
+    net = after.nets["pp"]
+    assert net.patch == 3 and net.regressor.x_mean[...].shape == (22 + 9,)
+    for a, b in zip(jax.tree.leaves(nnx.state(before)), jax.tree.leaves(nnx.state(net.classifier))):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    cfg = after.meta["training"]["pp"]["config"]["cls"]
+    assert cfg["width"] == 32 and after.meta["training"]["pp"]["best_val_nll"] is None
+    assert main(["train", "--data", str(root / "pp"), "--kind", "pp", "--out",
+                 str(tmp_path / "empty"), "--epochs", "1", "--keep-classifier"]) == 2
+    assert "which holds none" in capsys.readouterr().err
 
 
 @pytest.mark.slow

@@ -144,12 +144,17 @@ def train(ds: Dataset, cfg: TrainConfig = TrainConfig(), ckpt: str | Path | None
     opt_state = tx.init(params)
     # classifier and regressor stop independently: each keeps its weights of its best
     # held-out epoch (the classifier overfits hard boundary data long before the regressor)
+    setup = {**cfg.to_dict(), "cls": cls_cfg.to_dict(), "reg": reg_cfg.to_dict()}
     state = {"epoch": 0, "best": {"cls": float("inf"), "reg": float("inf")},
-             "bad": {"cls": 0, "reg": 0}, "history": []}
+             "bad": {"cls": 0, "reg": 0}, "history": [], "config": setup}
     best = {"cls": params, "reg": params}
     ckpt = Path(ckpt).resolve() if ckpt else None
     if ckpt and (ckpt / "train_state.json").exists():
         state = json.loads((ckpt / "train_state.json").read_text())
+        if state.setdefault("config", setup) != setup:
+            diff = sorted(k for k in setup if state["config"].get(k) != setup[k])
+            raise ValueError(f"{ckpt} holds a training run with other settings ({', '.join(diff)}): "
+                             "rerun with its settings to resume it, or remove it to start afresh")
         target = {"params": params, "opt": opt_state, "best_cls": params, "best_reg": params}
         got = _ckpt_io().restore(ckpt / "train_ckpt", target)
         params, opt_state = got["params"], got["opt"]
