@@ -65,11 +65,12 @@ def cundall(backend: str, n: int = 2400, vertices: int = 400, steps: int = 100,
 
 def ensemble(members: int = 16, n: int = 60, steps: int = 200, nets: str | None = "sand-fast",
              side: float = 0.04, threads: int | None = None, repeats: int = 3,
-             fixed: bool = False) -> dict:
+             fixed: bool = False, devices: int | None = None) -> dict:
     """`jaxdem bench ensemble`: a friction ensemble (mu and wall mu from 0.1 to 0.6) of the
-    cached packing of n sand grains, vmapped in one program against the members run one by
-    one; speedup = sequential / ensemble seconds (medians, compile excluded). fixed: the
-    initial neighbour pairs throughout (no rebuild checks; valid in a settled packing)."""
+    cached packing of n sand grains, vmapped in one program (split over `devices`) against
+    the members run one by one; speedup = sequential / ensemble seconds (medians, compile
+    excluded). fixed: the initial neighbour pairs throughout (no rebuild checks; valid in a
+    settled packing)."""
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -84,11 +85,13 @@ def ensemble(members: int = 16, n: int = 60, steps: int = 200, nets: str | None 
                     side=side, fallback=None)
         run = sim.rollout(steps, remat=False, fixed=fixed, log=lambda *_: None)
         mus = jnp.linspace(0.1, 0.6, members)
-        m = ensemble_speedup(run, sim.model, sim.state, repeats=repeats, mu=mus, wall_mu=mus)
-        final = jax.jit(lambda: run_ensemble(run, sim.model, sim.state, mu=mus, wall_mu=mus))()
+        m = ensemble_speedup(run, sim.model, sim.state, repeats=repeats, devices=devices,
+                             mu=mus, wall_mu=mus)
+        final = jax.jit(lambda: run_ensemble(run, sim.model, sim.state, devices=devices, mu=mus,
+                                             wall_mu=mus))()
         overflow = bool(np.any(np.asarray(final.stats["overflow"])))
     return {**m, "n": n, "steps": steps, "nets": nets, "threads": threads, "overflow": overflow,
-            "fixed_neighbours": fixed,
+            "fixed_neighbours": fixed, "devices": devices or 1,
             "grain_steps_per_second_ensemble": members * n * steps / m["ensemble_seconds"],
             "grain_steps_per_second_sequential": members * n * steps / m["sequential_seconds"]}
 

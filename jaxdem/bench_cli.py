@@ -48,9 +48,10 @@ def _bench_ensemble(args: argparse.Namespace) -> int:
     n = 60 if args.n == 2400 else args.n  # the default --n is the Cundall packing's
     side = 0.04 if args.side == 0.1 else args.side
     m = ensemble(members=args.members, n=n, steps=args.steps or 200, nets=args.nets or "sand-fast",
-                 side=side, threads=args.threads, fixed=args.fixed_neighbours)
+                 side=side, threads=args.threads, fixed=args.fixed_neighbours, devices=args.devices)
     return _report(args, m, lambda: (
-        f"{m['members']} members x {m['n']} grains x {m['steps']} steps: ensemble "
+        f"{m['members']} members x {m['n']} grains x {m['steps']} steps on {m['devices']} "
+        f"device(s): ensemble "
         f"{m['ensemble_seconds']:.2f} s, one by one {m['sequential_seconds']:.2f} s: "
         f"speedup {m['speedup']:.2f}"))
 

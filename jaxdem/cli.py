@@ -186,6 +186,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--side", type=float, default=0.1, help="box side of the packing (m)")
     b.add_argument("--dt", type=float, default=1e-5)
     b.add_argument("--members", type=_positive("--members"), default=16, help="ensemble members")
+    b.add_argument("--devices", type=_positive("--devices"), default=None,
+                   help="ensemble: split the members over this many devices (on a CPU, set "
+                        "XLA_FLAGS=--xla_force_host_platform_device_count=N first)")
     b.add_argument("--fixed-neighbours", action="store_true",
                    help="ensemble: keep the initial neighbour pairs (checked: drift < skin / 2)")
     b.add_argument("--json", action="store_true")

@@ -21,7 +21,7 @@ from collections.abc import Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, PartitionSpec
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .engine.model import Model, State
 from .engine.rollout import Rollout
@@ -32,7 +32,8 @@ def ensemble(run, model: Model, state: State, devices: int | Sequence | None = N
     """Final States (leading axis: member) of `run` (from `Simulation.rollout`) with the Model
     fields given as arrays of one value per member, e.g. ensemble(run, m, s, mu=mus).
     devices: a device count (the first of `jax.devices()`) or list of devices to split the
-    members over, in equal shares; None: one device."""
+    members over, in equal shares; None: one device. Under `jax.jit`, close over model and
+    state or pass them `replicated` onto those devices."""
     if not fields:
         raise ValueError("give at least one Model field per member, e.g. mu=jnp.linspace(0.1, 0.6, 16)")
     bad = [k for k in fields if k != "wall_mu" and not hasattr(model, k)]
@@ -43,17 +44,24 @@ def ensemble(run, model: Model, state: State, devices: int | Sequence | None = N
     if len({v.shape[0] for v in values}) != 1:
         raise ValueError("every field needs the same number of members")
 
-    def members(vals: tuple) -> State:
+    def members(m: Model, s: State, vals: tuple) -> State:
         if isinstance(run, Rollout):
-            return run.members(model, names, vals, state)
-        return jax.vmap(lambda v: run(model.set(**dict(zip(names, v))), state))(vals)
+            return run.members(m, names, vals, s)
+        return jax.vmap(lambda v: run(m.set(**dict(zip(names, v))), s))(vals)
 
     if devices is None:
-        return members(values)
+        return members(model, state, values)
     mesh = member_mesh(devices, values[0].shape[0])
-    spec = PartitionSpec("members")
-    return jax.shard_map(members, mesh=mesh, in_specs=(spec,), out_specs=spec,
-                         check_vma=False)(values)
+    each, split = PartitionSpec(), PartitionSpec("members")  # model and state on every device
+    return jax.shard_map(members, mesh=mesh, in_specs=(each, each, split), out_specs=split,
+                         check_vma=False)(model, state, values)
+
+
+def replicated(tree, devices: int | Sequence, members: int):
+    """`tree` (e.g. (model, state)) copied onto every device of `member_mesh`: the form a
+    jitted function's arguments need when it calls `ensemble` with `devices` (arguments on
+    one device cannot enter a program that spans several)."""
+    return jax.device_put(tree, NamedSharding(member_mesh(devices, members), PartitionSpec()))
 
 
 def member_mesh(devices: int | Sequence, members: int) -> Mesh:
@@ -70,20 +78,24 @@ def member_mesh(devices: int | Sequence, members: int) -> Mesh:
     return Mesh(np.asarray(devs), ("members",))
 
 
-def ensemble_speedup(run, model: Model, state: State, repeats: int = 3, **fields) -> dict:
-    """Wall seconds of the vmapped ensemble against the same members run one after another
-    (one compiled single run, called per member), medians of `repeats`; compile excluded."""
+def ensemble_speedup(run, model: Model, state: State, repeats: int = 3,
+                     devices: int | Sequence | None = None, **fields) -> dict:
+    """Wall seconds of the vmapped ensemble (over `devices`, as `ensemble`) against the same
+    members run one after another (one compiled single run on one device, called per member),
+    medians of `repeats`; compile excluded."""
     names = list(fields)
-    batched = jax.jit(lambda m, s: ensemble(run, m, s, **fields))
+    batched = jax.jit(lambda m, s: ensemble(run, m, s, devices=devices, **fields))
     single = jax.jit(lambda m, s, *v: run(m.set(**dict(zip(names, v))), s))
     members = [tuple(jnp.asarray(fields[k][i], model.get(k).dtype) for k in names)
                for i in range(len(fields[names[0]]))]
-    jax.block_until_ready(batched(model, state).x)
+    on_mesh = (model, state) if devices is None else replicated((model, state), devices,
+                                                                len(members))
+    jax.block_until_ready(batched(*on_mesh).x)
     jax.block_until_ready(single(model, state, *members[0]).x)
     t_b, t_s = [], []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        jax.block_until_ready(batched(model, state).x)
+        jax.block_until_ready(batched(*on_mesh).x)
         t_b.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         for vals in members:

@@ -26,7 +26,7 @@ ENSEMBLE = """
     import json
     import jax, jax.numpy as jnp, numpy as np
     from jaxdem.engine import Scene, Simulation
-    from jaxdem.ensemble import ensemble
+    from jaxdem.ensemble import ensemble, replicated
 
     d = 0.01
     g = (np.arange(2) - 0.5) * 1.05 * d
@@ -44,6 +44,8 @@ ENSEMBLE = """
             return jax.jit(lambda: ensemble(run, sim.model, sim.state, devices=devices, mu=mus,
                                             wall_mu=mus))()
         one, four, two = go(None), go(4), go(2)
+        args = jax.jit(lambda m, s: ensemble(run, m, s, devices=4, mu=mus, wall_mu=mus))(
+            *replicated((sim.model, sim.state), 4, len(mus)))
         try:
             ensemble(run, sim.model, sim.state, devices=3, mu=mus, wall_mu=mus)
             refused = ""
@@ -54,6 +56,7 @@ ENSEMBLE = """
             "four_on": len(four.x.sharding.device_set),
             "diff4": float(jnp.max(jnp.abs(four.x - one.x))),
             "diff2": float(jnp.max(jnp.abs(two.x - one.x))),
+            "diff_args": float(jnp.max(jnp.abs(args.x - one.x))),
             "spread": float(jnp.ptp(one.x[:, 0, 0])), "skin": float(sim.skin),
             "overflow": bool(jnp.any(four.stats["overflow"])), "refused": refused}))
 """
@@ -62,10 +65,11 @@ ENSEMBLE = """
 def test_an_ensemble_over_four_devices_equals_its_run_on_one():
     """Eight frictions of two sphere clusters sliding into each other (rebuilds at different
     steps per member), split 4 x 2 and 2 x 4 over forced CPU devices: every member's final
-    positions equal the one-device ensemble's to round-off, the result lives on all 4 devices,
-    and a member count the devices do not divide is refused by name."""
+    positions equal the one-device ensemble's to round-off (also with model and state passed
+    into the jitted call, replicated over the devices), the result lives on all 4 devices, and
+    a member count the devices do not divide is refused by name."""
     r = run_on_devices(ENSEMBLE)
     assert r["devices"] == 4 and r["four_on"] == 4 and not r["overflow"]
-    assert r["diff4"] <= 1e-12 and r["diff2"] <= 1e-12
+    assert r["diff4"] <= 1e-12 and r["diff2"] <= 1e-12 and r["diff_args"] <= 1e-12
     assert r["spread"] > r["skin"]  # the members really differ, by more than a rebuild's reach
     assert "do not split evenly over 3 devices" in r["refused"]
