@@ -1,5 +1,6 @@
-"""Several devices: an ensemble split over 4 forced CPU devices equals its run on one, member for
-member. Each check runs in a fresh process, because the device count is fixed when jax starts."""
+"""Several devices and hosts: an ensemble split over 4 forced CPU devices, or over two processes
+of 2 devices each joined by `jaxdem.distributed`, equals its run on one device, member for
+member. Each check runs in fresh processes, because the device count is fixed when jax starts."""
 
 import json
 import os
@@ -7,19 +8,27 @@ import subprocess
 import sys
 import textwrap
 
+import numpy as np
 import pytest
 
 pytestmark = pytest.mark.slow
 
 
+def _env(devices: int, **extra) -> dict:
+    return {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count={devices}",
+            "JAX_PLATFORMS": "cpu", **extra}
+
+
+def _result(out: str) -> dict:
+    return json.loads(out.strip().splitlines()[-1])
+
+
 def run_on_devices(code: str, devices: int = 4) -> dict:
     """Run `code` (which prints one JSON line last) in a process with `devices` CPU devices."""
-    env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count={devices}",
-           "JAX_PLATFORMS": "cpu"}
-    out = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], env=env,
+    out = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], env=_env(devices),
                          capture_output=True, text=True, timeout=900)
     assert out.returncode == 0, out.stderr[-3000:]
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    return _result(out.stdout)
 
 
 ENSEMBLE = """
@@ -73,3 +82,71 @@ def test_an_ensemble_over_four_devices_equals_its_run_on_one():
     assert r["diff4"] <= 1e-12 and r["diff2"] <= 1e-12 and r["diff_args"] <= 1e-12
     assert r["spread"] > r["skin"]  # the members really differ, by more than a rebuild's reach
     assert "do not split evenly over 3 devices" in r["refused"]
+
+
+PROCESSES = """
+    import json, os
+    import numpy as np
+    if os.environ.get("JAXDEM_COORDINATOR"):
+        from jaxdem.distributed import gathered, initialize
+        info = initialize()
+    else:
+        info, gathered = {"processes": 1}, np.asarray
+    import jax, jax.numpy as jnp
+    from jaxdem.engine import Scene, Simulation
+    from jaxdem.ensemble import ensemble
+
+    d = 0.01
+    g = (np.arange(2) - 0.5) * 1.05 * d
+    cube = np.stack(np.meshgrid(g, g, g + 0.5 * d + 0.525 * d, indexing="ij"), -1).reshape(-1, 3)
+    x = np.vstack([cube - [1.6 * d, 0, 0], cube + [1.6 * d, 0, 0]])
+    v = np.repeat([[0.5, 0.0, 0.0], [-0.5, 0.0, 0.0]], len(cube), axis=0)
+    with jax.enable_x64(True):
+        sc = Scene(gravity=(0.0, 0.0, -9.81), damping=0.0, mu=0.3, kt=3e9)
+        sc.add_wall((0.0, 0.0, 0.0), (0.0, 0.0, 1.0))
+        sc.add_spheres(d, x, velocities=v)
+        sim = Simulation(sc, dt=1e-5)
+        run = sim.rollout(600, remat=False, log=lambda *_: None)
+        mus = jnp.linspace(0.0, 0.8, 8)
+        final = jax.jit(lambda: ensemble(run, sim.model, sim.state, devices=jax.device_count(),
+                                         mu=mus, wall_mu=mus))()
+        xs = np.asarray(gathered(final.x))
+    print(json.dumps({**info, "x": xs.tolist()}))
+"""
+
+
+def test_two_processes_joined_by_jax_distributed_agree_with_one():
+    """Two processes on localhost, 2 CPU devices each, joined through `jaxdem.distributed`
+    (coordinator, process count and rank from the environment), split an 8-member ensemble
+    over the 4 devices; both hold every member's result after `gathered`, equal to one
+    process with 4 devices to round-off."""
+    import socket
+
+    with socket.socket() as sk:
+        sk.bind(("localhost", 0))
+        port = sk.getsockname()[1]
+    code = textwrap.dedent(PROCESSES)
+    procs = [subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True,
+                              env=_env(2, JAXDEM_COORDINATOR=f"localhost:{port}",
+                                       JAXDEM_NUM_PROCESSES="2", JAXDEM_PROCESS_ID=str(k)))
+             for k in range(2)]
+    outs = [p.communicate(timeout=900) for p in procs]
+    for p, (_, err) in zip(procs, outs):
+        assert p.returncode == 0, err[-3000:]
+    a, b = (_result(o) for o, _ in outs)
+    one = run_on_devices(PROCESSES, devices=4)
+    assert (a["process_id"], b["process_id"]) == (0, 1)
+    assert a["processes"] == b["processes"] == 2 and a["devices"] == 4 and a["local_devices"] == 2
+    xa, xb, x1 = (np.asarray(r["x"]) for r in (a, b, one))
+    assert xa.shape == x1.shape == (8, 16, 3)
+    np.testing.assert_allclose(xa, x1, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(xa, xb)
+    assert np.ptp(x1[:, 0, 0]) > 1e-5  # the members differ
+
+
+def test_distributed_names_a_partial_environment():
+    from jaxdem.distributed import initialize
+
+    with pytest.raises(ValueError, match="JAXDEM_PROCESS_ID not: set all three"):
+        initialize({"JAXDEM_COORDINATOR": "localhost:1", "JAXDEM_NUM_PROCESSES": "2"})
