@@ -50,13 +50,15 @@ def lattice(n: int, lo, hi, spacing: float, rng: np.random.Generator, jitter: fl
 
 
 def scenario_nets(cfg: dict, backend: str, nets):
-    """The nets of a neural run: given ones (a ContactNets or list), else cfg["nets"] (a
-    directory or shipped name; quick presets use the fast tier 'sand-fast')."""
+    """The nets of a neural run: given ones (a ContactNets or list, or a directory or shipped
+    name), else cfg["nets"] (quick presets use the fast tier 'sand-fast'). A specimen restored
+    from another run's configuration is so evaluated by the nets asked for, not its own."""
     from jaxdem.nets import load_nets
 
     if backend != "neural":
         return None
-    return nets if nets is not None and not isinstance(nets, str) else load_nets(cfg["nets"])
+    nets = cfg["nets"] if nets is None else nets
+    return load_nets(nets) if isinstance(nets, (str, Path)) else nets
 
 
 CHECKPOINT_SECONDS = 600.0  # a run also checkpoints after a sample this long after its last

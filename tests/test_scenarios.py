@@ -142,3 +142,18 @@ def test_the_collapse_runs_with_its_own_contact_law_settings():
     assert np.asarray(model(wall_mu=sides).walls.mu).tolist() == sides
     with pytest.raises(ValueError, match="unknown setting"):
         model(friction=0.5)
+
+
+def test_a_restored_specimen_is_evaluated_by_the_nets_asked_for():
+    """A specimen's configuration names the nets that made it; a run or audit that restores it
+    under other nets (a name, a directory or a bundle) gets those, and the configuration's
+    only when none are given."""
+    from jaxdem.nets import load_nets
+    from scenarios.common import scenario_nets
+
+    cfg = {"nets": "sand-fast"}
+    recipe = lambda b: b.meta["recipe"]["script"]  # noqa: E731
+    assert recipe(scenario_nets(cfg, "neural", "sand-patch")).endswith("sand-patch")
+    assert recipe(scenario_nets(cfg, "neural", None)).endswith("sand-fast")
+    bundle = load_nets("sand")
+    assert scenario_nets(cfg, "neural", bundle) is bundle and scenario_nets(cfg, "exact", "sand") is None
