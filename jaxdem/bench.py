@@ -29,7 +29,7 @@ def limit_threads(threads: int | None) -> None:
 def cundall(backend: str, n: int = 2400, vertices: int = 400, steps: int = 100,
             threads: int | None = None, nets: str | None = None, d_eq: float = 0.01,
             side: float = 0.1, dt: float = 1e-5, repeats: int = 1, tolerance: float = 0.0,
-            state: str = "packed") -> dict:
+            state: str = "packed", dtype: str = "float64") -> dict:
     """Build, compile, then time `steps` steps in one chunk `repeats` times (the median counts:
     a few timed steps on shared cores are noisy); returns the figures. `state`: the packing at
     rest, its collapse or the triaxial specimen in shear (`state_scene`)."""
@@ -38,7 +38,7 @@ def cundall(backend: str, n: int = 2400, vertices: int = 400, steps: int = 100,
 
     t0 = time.perf_counter()
     sim = state_scene(state, backend, tolerance, n=n, vertices=vertices, threads=threads, dt=dt,
-                      d_eq=d_eq, side=side, nets=nets)
+                      d_eq=d_eq, side=side, nets=nets, dtype=dtype)
     n = sim.model.n
     build = time.perf_counter() - t0
     compile_s = sim.compile(steps)
@@ -50,7 +50,7 @@ def cundall(backend: str, n: int = 2400, vertices: int = 400, steps: int = 100,
         times.append(time.perf_counter() - t0)
     seconds = float(np.median(times))
     return {"backend": backend, "nets": (nets or "sand") if backend == "neural" else None,
-            "state": state, "n": n, "vertices": vertices, "steps": steps,
+            "state": state, "n": n, "vertices": vertices, "steps": steps, "dtype": dtype,
             "threads": threads or len(os.sched_getaffinity(0)), "seconds": seconds,
             "repeats": repeats, "seconds_all": times,
             "cundall": steps * n / seconds, "compile_seconds": compile_s,
@@ -97,18 +97,20 @@ def ensemble(members: int = 16, n: int = 60, steps: int = 200, nets: str | None 
 
 
 def energy(contact: str, side: int = 3, steps: int = 6000, speed: float = 0.2, seed: int = 0,
-           nets: str | None = None, dt: float = 1e-5, tolerance: float = 0.0) -> dict:
+           nets: str | None = None, dt: float = 1e-5, tolerance: float = 0.0,
+           dtype: str = "float64") -> dict:
     """`jaxdem bench energy`: total energy (kinetic + the volume law's elastic 1/2 k_n V^2) of
-    the "collision" scene (`jaxdem.scenes.collision`) over `steps`; energy_drift = |E_end - E_0| / E_0 (the grains apart again at
-    the end), max_deviation the largest |E - E_0| / E_0 on the way, and the speed."""
+    the "collision" scene (`jaxdem.scenes.collision`) over `steps` in `dtype`; energy_drift =
+    |E_end - E_0| / E_0 (the grains apart again at the end), max_deviation the largest
+    |E - E_0| / E_0 on the way, the speed and the final positions."""
     import jax
     import numpy as np
 
     from .scenes import scene
 
-    with jax.enable_x64(True):
+    with jax.enable_x64(dtype == "float64"):
         sim = scene("collision", contact=contact, side=side, speed=speed, seed=seed, nets=nets,
-                    dt=dt, tolerance=tolerance)
+                    dt=dt, tolerance=tolerance, dtype=float_type(dtype))
         sim.compile(1000)
         t0 = time.perf_counter()
         out = sim.run(steps, chunk=1000, log=lambda *_: None)
@@ -122,7 +124,8 @@ def energy(contact: str, side: int = 3, steps: int = 6000, speed: float = 0.2, s
             "max_deviation": float(np.max(np.abs(e - e0)) / e0),
             "contacts_final": int(contacts[-1]), "max_contacts": int(contacts.max()),
             "contact_steps": int(contacts.sum()), "seconds": seconds,
-            "ms_per_step": 1e3 * seconds / steps}
+            "ms_per_step": 1e3 * seconds / steps, "dtype": dtype,
+            "final_x": np.asarray(sim.state.x, np.float64).tolist()}
 
 
 def force_errors(rows, ref) -> dict:
@@ -163,7 +166,8 @@ STATES = {"packed": "packed", "settled": "settled", "collapse": "collapse",
 
 def state_scene(state: str, backend: str, tolerance: float = 0.0, n: int = 2400,
                 vertices: int = 400, threads: int | None = None, dt: float = 1e-5,
-                d_eq: float = 0.01, side: float = 0.1, nets: str | None = None):
+                d_eq: float = 0.01, side: float = 0.1, nets: str | None = None,
+                dtype: str = "float64"):
     """A Simulation of `backend` at one of the benchmarks' dense states: "packed" (the cached
     packing, at rest under the nets), "settled" (that packing at rest under exact geometry,
     `jaxdem.scenes.settled`), "collapse" (the packing flowing out of its opened box,
@@ -179,8 +183,20 @@ def state_scene(state: str, backend: str, tolerance: float = 0.0, n: int = 2400,
 
         return scene(STATES[state], backend=backend, tolerance=tolerance, threads=threads,
                      nets=nets)
+    if dtype != "float64" and state != "packed":
+        raise ValueError(f"dtype {dtype} is measured on the packed state: use --state packed")
+    extra = {} if dtype == "float64" else {"dtype": float_type(dtype)}
     return scene(STATES[state], backend=backend, n=n, vertices=vertices, threads=threads, dt=dt,
-                 nets=nets, d_eq=d_eq, side=side, tolerance=tolerance)
+                 nets=nets, d_eq=d_eq, side=side, tolerance=tolerance, **extra)
+
+
+def float_type(name: str):
+    """The jax float type of a name the benchmarks take ("float32", "float64")."""
+    import jax.numpy as jnp
+
+    if name not in ("float32", "float64"):
+        raise ValueError(f"dtype {name!r}: use float32 or float64")
+    return jnp.dtype(name)
 
 
 def fidelity(nets: str = "sand", state: str = "settled", threads: int | None = None,

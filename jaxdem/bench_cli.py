@@ -29,9 +29,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
         raise ValueError("bench cundall measures sand grains: --backend neural, exact or hybrid")
     m = cundall(args.backend, n=args.n, vertices=args.vertices, steps=args.steps or 100,
                 threads=args.threads, nets=args.nets, d_eq=args.d_eq, side=args.side, dt=args.dt,
-                repeats=args.repeats, tolerance=args.tol, state=args.state)
+                repeats=args.repeats, tolerance=args.tol, state=args.state, dtype=args.dtype)
     return _report(args, m, lambda: (
-        f"{m['backend']}: {m['n']} grains x {m['steps']} steps in {m['seconds']:.2f} s "
+        f"{m['backend']} ({m['dtype']}): {m['n']} grains x {m['steps']} steps in {m['seconds']:.2f} s "
         f"(compile {m['compile_seconds']:.1f} s) on {m['threads']} threads: Cundall number "
         f"{m['cundall']:.3g}; {m['contacts_per_particle']:.2f} contacts per particle"))
 
@@ -60,9 +60,9 @@ def _bench_energy(args: argparse.Namespace) -> int:
     from .bench import energy
 
     m = energy(args.contact, steps=args.steps or 6000, nets=args.nets, dt=args.dt,
-               tolerance=args.tol)
+               tolerance=args.tol, dtype=args.dtype)
     return _report(args, m, lambda: (
-        f"{m['contact']}: {m['n']} grains, {m['steps']} steps, up to {m['max_contacts']} "
+        f"{m['contact']} ({m['dtype']}): {m['n']} grains, {m['steps']} steps, up to {m['max_contacts']} "
         f"contacts at once: energy drift {m['energy_drift']:.2e} (largest deviation "
         f"{m['max_deviation']:.2e}), {m['ms_per_step']:.2f} ms/step"))
 

@@ -186,6 +186,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--side", type=float, default=0.1, help="box side of the packing (m)")
     b.add_argument("--dt", type=float, default=1e-5)
     b.add_argument("--members", type=_positive("--members"), default=16, help="ensemble members")
+    b.add_argument("--dtype", choices=["float64", "float32"], default="float64",
+                   help="cundall (packed state), energy: the state's and step's float type")
     b.add_argument("--devices", type=_positive("--devices"), default=None,
                    help="ensemble: split the members over this many devices (on a CPU, set "
                         "XLA_FLAGS=--xla_force_host_platform_device_count=N first)")

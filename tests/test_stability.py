@@ -44,3 +44,19 @@ def test_float32_state_is_bounded_in_a_collision():
 def test_grazing_grains_stay_bounded():
     r = collide("grain", 0.3, dt=2e-6, offset=0.6)
     assert r["depth_over_d"] > 0.01 and r["bounded"]  # they touched, and the energy held to 5 %
+
+
+@pytest.mark.slow
+def test_float32_collision_follows_float64_in_one_process():
+    """The 8-grain collision (several contacts at once, the sand-fast nets) run in float32 and
+    in float64 one after the other in one process: the same energy drift to 1e-4 and final
+    positions within 5e-6 m of each other (4e-7 m when measured; grains of 1 cm)."""
+    import numpy as np
+
+    from jaxdem.bench import energy
+
+    a = energy("regressor", side=2, steps=2000)
+    b = energy("regressor", side=2, steps=2000, dtype="float32")
+    assert a["dtype"] == "float64" and b["dtype"] == "float32" and a["max_contacts"] >= 2
+    assert abs(a["energy_drift"] - b["energy_drift"]) < 1e-4
+    assert np.max(np.abs(np.array(a["final_x"]) - np.array(b["final_x"]))) < 5e-6

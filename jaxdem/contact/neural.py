@@ -46,7 +46,8 @@ def _candidate_poses(x_a: Array, q_a: Array, x_b: Array, q_b: Array, d_a: Array,
     inputs: B's pose in A's unit frame, an idle pose on padding rows)."""
     _, at, live = compact(mask, cap)
     rel, q_rel = relative_pose(x_a[at], q_a[at], x_b[at], q_b[at], d_a[at])
-    pose = jnp.where(live[:, None], jnp.concatenate([rel, q_rel], -1), _IDLE)
+    idle = jnp.asarray(_IDLE, rel.dtype)  # typed: a float64 constant breaks float32 programs
+    pose = jnp.where(live[:, None], jnp.concatenate([rel, q_rel], -1), idle)
     return at, live, pose.astype(dtype)
 
 
@@ -109,7 +110,8 @@ def pair_potential(graphdef, params, x_a: Array, q_a: Array, x_b: Array, q_b: Ar
     net = nnx.merge(graphdef, params)
     _, at, live = compact(mask, cap)
     rel, q_rel = relative_pose(x_a[at], q_a[at], x_b[at], q_b[at], d_a[at])
-    pose = jnp.where(live[:, None], jnp.concatenate([rel, q_rel], -1), _IDLE)
+    idle = jnp.asarray(_IDLE, rel.dtype)  # typed: a float64 constant breaks float32 programs
+    pose = jnp.where(live[:, None], jnp.concatenate([rel, q_rel], -1), idle)
     f = net.fields(pose.astype(net.table_a[...].dtype))
     f = {k: v.astype(x_a.dtype) for k, v in f.items()}
     rot, d = quat_to_matrix(q_a[at]), d_a[at]

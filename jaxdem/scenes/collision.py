@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import jax.numpy as jnp
 import numpy as np
 
 from ..rotations import random_quaternions
@@ -12,7 +13,7 @@ from .registry import register_scene
 
 def collision_scene(contact: str, side: int = 3, speed: float = 0.2, seed: int = 0,
                     nets: str | None = None, d_eq: float = 0.01, dt: float = 1e-5,
-                    tolerance: float = 0.0, workers: int = 2):
+                    tolerance: float = 0.0, workers: int = 2, dtype=jnp.float64):
     """An undamped, frictionless, weightless cluster of side^3 sand grains on a lattice of
     spacing 1.5 d_eq (apart), randomly oriented, thrown at its centre at `speed` (plus 25 % random): the
     grains collide many times, in pairs and several at once, and fly apart. contact: 'regressor'
@@ -46,8 +47,8 @@ def collision_scene(contact: str, side: int = 3, speed: float = 0.2, seed: int =
         sc.add_particles(sand(400), d_eq, x, q, velocities=v)
         if contact in ("exact", "hybrid"):
             return Simulation(sc, dt=dt, backend=contact, tolerance=tolerance, workers=workers,
-                              nets=nets)
-        return Simulation(sc, dt=dt, backend="neural", nets=bundle, fallback=None)
+                              nets=nets, dtype=dtype)
+        return Simulation(sc, dt=dt, backend="neural", nets=bundle, fallback=None, dtype=dtype)
 
 
 register_scene("collision", collision_scene)
