@@ -66,11 +66,7 @@ PATCHED = {
     "sand-fast-patch": ("sand-fast", "sand", [
         "--epochs", "40", "--batch-size", "512", "--lr", "3e-3", "--patience", "10",
         "--reg-width", "64", "--reg-depth", "3", "--huber-delta", "0.1",
-        "--relative-floor", "0.003", "--patch", "7", "--patch-steps", "1"]),
-    "bolt-patch": ("bolt", "bolt", [
-        "--epochs", "40", "--batch-size", "512", "--lr", "2e-3", "--patience", "10",
-        "--reg-width", "128", "--huber-delta", "0.1", "--relative-floor", "0.003",
-        "--patch", "9", "--patch-steps", "1"])}
+        "--relative-floor", "0.003", "--patch", "7", "--patch-steps", "1"])}
 SHALLOW = {"pp_shallow_s3": (3, 300_000), "pp_shallow_t1002": (1002, 50_000)}
 GUIDE = ["--epochs", "12", "--batch-size", "512", "--lr", "2e-3", "--cls-width", "128",
          "--reg-width", "64"]
