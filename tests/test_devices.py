@@ -34,19 +34,11 @@ def run_on_devices(code: str, devices: int = 4) -> dict:
 ENSEMBLE = """
     import json
     import jax, jax.numpy as jnp, numpy as np
-    from jaxdem.engine import Scene, Simulation
     from jaxdem.ensemble import ensemble, replicated
+    from jaxdem.scenes import scene
 
-    d = 0.01
-    g = (np.arange(2) - 0.5) * 1.05 * d
-    cube = np.stack(np.meshgrid(g, g, g + 0.5 * d + 0.525 * d, indexing="ij"), -1).reshape(-1, 3)
-    x = np.vstack([cube - [1.6 * d, 0, 0], cube + [1.6 * d, 0, 0]])
-    v = np.repeat([[0.5, 0.0, 0.0], [-0.5, 0.0, 0.0]], len(cube), axis=0)
     with jax.enable_x64(True):
-        sc = Scene(gravity=(0.0, 0.0, -9.81), damping=0.0, mu=0.3, kt=3e9)
-        sc.add_wall((0.0, 0.0, 0.0), (0.0, 0.0, 1.0))
-        sc.add_spheres(d, x, velocities=v)
-        sim = Simulation(sc, dt=1e-5)
+        sim = scene("clusters")
         run = sim.rollout(2000, remat=False, log=lambda *_: None)
         mus = jnp.linspace(0.0, 0.8, 8)
         def go(devices):
@@ -93,19 +85,11 @@ PROCESSES = """
     else:
         info, gathered = {"processes": 1}, np.asarray
     import jax, jax.numpy as jnp
-    from jaxdem.engine import Scene, Simulation
     from jaxdem.ensemble import ensemble
+    from jaxdem.scenes import scene
 
-    d = 0.01
-    g = (np.arange(2) - 0.5) * 1.05 * d
-    cube = np.stack(np.meshgrid(g, g, g + 0.5 * d + 0.525 * d, indexing="ij"), -1).reshape(-1, 3)
-    x = np.vstack([cube - [1.6 * d, 0, 0], cube + [1.6 * d, 0, 0]])
-    v = np.repeat([[0.5, 0.0, 0.0], [-0.5, 0.0, 0.0]], len(cube), axis=0)
     with jax.enable_x64(True):
-        sc = Scene(gravity=(0.0, 0.0, -9.81), damping=0.0, mu=0.3, kt=3e9)
-        sc.add_wall((0.0, 0.0, 0.0), (0.0, 0.0, 1.0))
-        sc.add_spheres(d, x, velocities=v)
-        sim = Simulation(sc, dt=1e-5)
+        sim = scene("clusters")
         run = sim.rollout(600, remat=False, log=lambda *_: None)
         mus = jnp.linspace(0.0, 0.8, 8)
         final = jax.jit(lambda: ensemble(run, sim.model, sim.state, devices=jax.device_count(),

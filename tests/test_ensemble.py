@@ -33,18 +33,10 @@ def test_ensemble_members_rebuild_their_own_lists_in_one_batch():
     first contacts are beyond the initial list's reach, so lists must be rebuilt, and the
     members slide by different amounts, so they rebuild at different steps; the batch decides
     the rebuilds once per step, and every member still equals its own run."""
-    from jaxdem.engine import Scene, Simulation
+    from jaxdem.scenes import scene
 
-    d = 0.01
-    g = (np.arange(2) - 0.5) * 1.05 * d
-    cube = np.stack(np.meshgrid(g, g, g + 0.5 * d + 0.525 * d, indexing="ij"), -1).reshape(-1, 3)
-    x = np.vstack([cube - [1.6 * d, 0, 0], cube + [1.6 * d, 0, 0]])
-    v = np.repeat([[0.5, 0.0, 0.0], [-0.5, 0.0, 0.0]], len(cube), axis=0)
     with jax.enable_x64(True):
-        sc = Scene(gravity=(0.0, 0.0, -9.81), damping=0.0, mu=0.3, kt=3e9)
-        sc.add_wall((0.0, 0.0, 0.0), (0.0, 0.0, 1.0))
-        sc.add_spheres(d, x, velocities=v)
-        sim = Simulation(sc, dt=1e-5)
+        sim = scene("clusters")
         run = sim.rollout(2000, remat=False, log=lambda *_: None)
         mus = jnp.array([0.0, 0.2, 0.4, 0.8])
         batch = jax.jit(lambda: ensemble(run, sim.model, sim.state, mu=mus, wall_mu=mus))()
@@ -53,7 +45,7 @@ def test_ensemble_members_rebuild_their_own_lists_in_one_batch():
         for k, mu in enumerate(mus):
             np.testing.assert_allclose(np.asarray(batch.x[k]), np.asarray(one(mu).x), rtol=0, atol=1e-12)
         xb, vb = np.asarray(batch.x), np.asarray(batch.v)
-        assert np.all(vb[:, : len(cube), 0].mean(-1) < 0.25)  # the clusters met and pushed back
+        assert np.all(vb[:, :8, 0].mean(-1) < 0.25)  # the clusters met and pushed back
         assert np.ptp(xb[:, 0, 0]) > sim.skin  # the members part by more than a rebuild's reach
 
 

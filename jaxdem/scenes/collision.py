@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import jax.numpy as jnp
 import numpy as np
 
 from ..rotations import random_quaternions
@@ -13,14 +12,15 @@ from .registry import register_scene
 
 def collision_scene(contact: str, side: int = 3, speed: float = 0.2, seed: int = 0,
                     nets: str | None = None, d_eq: float = 0.01, dt: float = 1e-5,
-                    tolerance: float = 0.0, workers: int = 2, dtype=jnp.float64):
+                    tolerance: float = 0.0, workers: int = 2, dtype=None):
     """An undamped, frictionless, weightless cluster of side^3 sand grains on a lattice of
     spacing 1.5 d_eq (apart), randomly oriented, thrown at its centre at `speed` (plus 25 % random): the
     grains collide many times, in pairs and several at once, and fly apart. contact: 'regressor'
     (default nets sand-fast), 'potential' (sand-potential), 'exact' (manifold3d; with
     `tolerance` > 0 evaluated incrementally) or 'hybrid' (the sand nets' classifier detects,
-    exact geometry resolves)."""
+    exact geometry resolves); `dtype`: the state's float type (float64)."""
     import jax
+    import jax.numpy as jnp
 
     from ..engine import Scene, Simulation
     from ..nets import load_nets
@@ -36,6 +36,7 @@ def collision_scene(contact: str, side: int = 3, speed: float = 0.2, seed: int =
         bundle = load_nets(nets or ("sand-potential" if contact == "potential" else "sand-fast"))
         if bundle.contact != contact:
             raise ValueError(f"nets {nets} hold a {bundle.contact} pp model, not a {contact}")
+    dtype = jnp.float64 if dtype is None else dtype
     rng = np.random.default_rng(seed)
     g = (np.arange(side) - 0.5 * (side - 1)) * 1.5 * d_eq
     x = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)

@@ -14,7 +14,6 @@ import hashlib
 import json
 import os
 
-import jax.numpy as jnp
 import numpy as np
 
 from ..cache import cache_dir
@@ -111,12 +110,13 @@ def similar_kn(d_eq: float, kn: float = 1e14) -> float:
 def packed_simulation(backend: str, n: int, vertices: int, threads: int, dt: float = 1e-5,
                       nets: str | None = None, d_eq: float = 0.01, side: float = 0.1,
                       fallback: str | None = "exact", tolerance: float = 0.0,
-                      kt: float | None = None, dtype=jnp.float64):
+                      kt: float | None = None, dtype=None):
     """A Simulation of the cached packed state of n `vertices`-vertex sand grains of d_eq in a
     box of `side`; `nets`: a nets directory or shipped name (default: the shipped sand nets);
     `tolerance`: the exact backend's (0: every candidate every step); `kt`: tangential
-    stiffness (default the Scene's); `dtype`: the state's and step's float type."""
+    stiffness (default the Scene's); `dtype`: the state's and step's float type (float64)."""
     import jax
+    import jax.numpy as jnp
 
     from ..engine import Scene, Simulation
     from ..nets import load_nets
@@ -134,7 +134,8 @@ def packed_simulation(backend: str, n: int, vertices: int, threads: int, dt: flo
             if vertices != 400:
                 bundle = retabled(bundle, shape)
         return Simulation(sc, dt=dt, backend=backend, nets=bundle, workers=threads,
-                          fallback=fallback, tolerance=tolerance, dtype=dtype)
+                          fallback=fallback, tolerance=tolerance,
+                          dtype=jnp.float64 if dtype is None else dtype)
 
 
 def retabled(nets, shape):
