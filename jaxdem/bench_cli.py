@@ -31,7 +31,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
                 threads=args.threads, nets=args.nets, d_eq=args.d_eq, side=args.side, dt=args.dt,
                 repeats=args.repeats, tolerance=args.tol, state=args.state, dtype=args.dtype)
     return _report(args, m, lambda: (
-        f"{m['backend']} ({m['dtype']}): {m['n']} grains x {m['steps']} steps in {m['seconds']:.2f} s "
+        f"{m['backend']} ({m['dtype']}): {m['n']} grains x {m['steps']} steps in "
+        f"{m['seconds']:.2f} s "
         f"(compile {m['compile_seconds']:.1f} s) on {m['threads']} threads: Cundall number "
         f"{m['cundall']:.3g}; {m['contacts_per_particle']:.2f} contacts per particle"))
 
@@ -48,7 +49,8 @@ def _bench_ensemble(args: argparse.Namespace) -> int:
     n = 60 if args.n == 2400 else args.n  # the default --n is the Cundall packing's
     side = 0.04 if args.side == 0.1 else args.side
     m = ensemble(members=args.members, n=n, steps=args.steps or 200, nets=args.nets or "sand-fast",
-                 side=side, threads=args.threads, fixed=args.fixed_neighbours, devices=args.devices)
+                 side=side, threads=args.threads, fixed=args.fixed_neighbours,
+                 devices=args.devices)
     return _report(args, m, lambda: (
         f"{m['members']} members x {m['n']} grains x {m['steps']} steps on {m['devices']} "
         f"device(s): ensemble "
@@ -62,7 +64,8 @@ def _bench_energy(args: argparse.Namespace) -> int:
     m = energy(args.contact, steps=args.steps or 6000, nets=args.nets, dt=args.dt,
                tolerance=args.tol, dtype=args.dtype)
     return _report(args, m, lambda: (
-        f"{m['contact']} ({m['dtype']}): {m['n']} grains, {m['steps']} steps, up to {m['max_contacts']} "
+        f"{m['contact']} ({m['dtype']}): {m['n']} grains, {m['steps']} steps, up to "
+        f"{m['max_contacts']} "
         f"contacts at once: energy drift {m['energy_drift']:.2e} (largest deviation "
         f"{m['max_deviation']:.2e}), {m['ms_per_step']:.2f} ms/step"))
 

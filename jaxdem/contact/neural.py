@@ -4,9 +4,10 @@ Pairs of one kind (object species a, cue species b): B's pose in A's unit frame
 (p = R_A^T (x_B - x_A) / d_A, q_rel = conj(q_A) q_B) -> candidates compacted into a buffer ->
 base features and classifier there -> predicted contacts compacted into a second buffer -> the
 patch features (nets that have them) and the regressor only there (docs/PHYSICS.md §4) ->
-fields scaled back (V d^3, A d^2, point d) and rotated into the world. Planes: the wall's solid side {(x - p_w) . n_w <= 0} seen from the particle is
-{y . n >= dist} with n = -R^T n_w and dist = (x - p_w) . n_w / d; candidates (wall within the
-bounding sphere) are compacted by the engine, so particles far from every wall cost nothing.
+fields scaled back (V d^3, A d^2, point d) and rotated into the world. Planes: the wall's
+solid side {(x - p_w) . n_w <= 0} seen from the particle is {y . n >= dist} with
+n = -R^T n_w and dist = (x - p_w) . n_w / d; candidates (wall within the bounding sphere) are
+compacted by the engine, so particles far from every wall cost nothing.
 """
 
 from __future__ import annotations
