@@ -26,6 +26,14 @@ def limit_threads(threads: int | None) -> None:
                                    " --xla_cpu_multi_thread_eigen=false").strip()
 
 
+def host_devices(devices: int | None) -> None:
+    """Give the CPU platform `devices` devices (unless XLA_FLAGS sets a count already); call
+    before JAX's first computation. Other platforms keep their own devices."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if devices and "xla_force_host_platform_device_count" not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={devices}".strip()
+
+
 def cundall(backend: str, n: int = 2400, vertices: int = 400, steps: int = 100,
             threads: int | None = None, nets: str | None = None, d_eq: float = 0.01,
             side: float = 0.1, dt: float = 1e-5, repeats: int = 1, tolerance: float = 0.0,
@@ -271,3 +279,50 @@ def tolerance(tols=(0.0, 0.01, 0.02, 0.05, 0.1, 0.2), state: str = "packed",
                                              tolerance=tol)["energy_drift"]
             out.append(row)
     return out
+
+
+def shard(devices: int = 4, n: int = 2400, steps: int = 20, nets: str | None = None,
+          backend: str = "neural", d_eq: float = 0.01, side: float = 0.1, repeats: int = 3,
+          weak: bool = True) -> list[dict]:
+    """`jaxdem bench shard`: one scene's pair work split over 1, 2, 4, ... up to `devices`
+    devices (`engine.partition`). Strong scaling: the cached packing of n grains on each device
+    count; weak: n x d / devices grains (the box's side scaled to keep the packing's height)
+    on d devices. Per row: median seconds per step of `repeats` timings of `steps` steps from
+    the packing, the Cundall number, and max_abs_diff, the largest position difference (m)
+    after those steps against the same run on one device."""
+    import jax
+    import numpy as np
+
+    from .scenes import scene
+
+    counts = [d for d in (1, 2, 4, 8, 16, 32, 64) if d < devices] + [devices]
+    cases = [("strong", d, n, side) for d in counts]
+    if weak:
+        cases += [("weak", d, n * d // devices, side * (d / devices) ** 0.5) for d in counts]
+    threads = len(os.sched_getaffinity(0))
+
+    def timed(d: int, size: int, box: float):
+        sim = scene("packed", backend=backend, n=size, vertices=400, threads=threads, nets=nets,
+                    d_eq=d_eq, side=box, devices=None if d == 1 else d)
+        start, compile_s, times = sim.state, sim.compile(steps), []
+        for _ in range(repeats):
+            sim.state = start
+            t0 = time.perf_counter()
+            sim.run(steps, chunk=steps, log=lambda *_: None)
+            jax.block_until_ready(sim.state.x)
+            times.append(time.perf_counter() - t0)
+        return sim.model.n, float(np.median(times)) / steps, compile_s, np.asarray(sim.state.x)
+
+    rows, one = [], {}
+    with jax.enable_x64(True):
+        for scaling, d, size, box in cases:
+            grains, seconds, compile_s, x = timed(d, size, box)
+            if d == 1:
+                one[size, box] = x
+            elif (size, box) not in one:
+                one[size, box] = timed(1, size, box)[3]
+            rows.append({"scaling": scaling, "devices": d, "n": grains, "steps": steps,
+                         "backend": backend, "seconds": seconds, "cundall": grains / seconds,
+                         "compile_seconds": compile_s,
+                         "max_abs_diff": float(np.max(np.abs(x - one[size, box])))})
+    return rows

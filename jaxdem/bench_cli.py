@@ -8,9 +8,10 @@ import json
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from .bench import cundall, limit_threads
+    from .bench import cundall, host_devices, limit_threads
 
     limit_threads(args.threads)
+    host_devices(args.devices)
     if args.backend is None:
         args.backend = "exact" if args.what == "tolerance" else "neural"
     if args.what == "gradients":
@@ -23,6 +24,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
         return _bench_tolerance(args)
     if args.what == "fidelity":
         return _bench_fidelity(args)
+    if args.what == "shard":
+        return _bench_shard(args)
     if args.tol and args.backend not in ("exact", "hybrid"):
         raise ValueError("--tol applies to --backend exact or hybrid (incremental exact geometry)")
     if args.backend == "sphere":
@@ -120,6 +123,25 @@ def _bench_fidelity(args: argparse.Namespace) -> int:
         print(f"| {b['depth_from']:g}–{b['depth_to']:g} | {b['contacts']} | {f(b['force_share'])} "
               f"| {b['missed']} | {b['extra']} | {f(b['volume_error'])} | {f(b['force_error'])} "
               f"| {f(b['normal_error_deg'], 2)} |")
+    return 0
+
+
+def _bench_shard(args: argparse.Namespace) -> int:
+    from .bench import shard
+
+    if args.backend not in ("neural", "exact", "hybrid"):
+        raise ValueError("bench shard splits the pair work of sand grains: --backend neural, "
+                         "exact or hybrid")
+    rows = shard(devices=args.devices or 4, n=args.n, steps=args.steps or 20, nets=args.nets,
+                 backend=args.backend, d_eq=args.d_eq, side=args.side, repeats=args.repeats)
+    if args.json:
+        print(json.dumps(rows))
+        return 0
+    print("| scaling | devices | grains | ms per step | Cundall | max_abs_diff (m) |")
+    print("|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['scaling']} | {r['devices']} | {r['n']} | {1e3 * r['seconds']:.1f} | "
+              f"{r['cundall']:.3g} | {r['max_abs_diff']:.1e} |")
     return 0
 
 

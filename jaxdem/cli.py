@@ -140,7 +140,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--out", required=True, help="directory for compare.md and the PNGs")
     b = sub.add_parser("bench", help="measure speed")
     b.add_argument("what", choices=["cundall", "gradients", "ensemble", "energy", "tolerance",
-                                      "fidelity"],
+                                      "fidelity", "shard"],
                    help="cundall: steps x particles / second on a cached dense packing of sand "
                         "grains; gradients: reverse-mode derivatives of a run against finite "
                         "differences (max_rel_error) and reverse-mode memory per step; "
@@ -150,7 +150,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "geometry per tolerance on a dense state (Cundall number, fraction "
                         "evaluated, force errors against exact); fidelity: the nets against "
                         "exact geometry on every candidate of a dense state (flag, volume, force "
-                        "and normal errors, by overlap depth)")
+                        "and normal errors, by overlap depth); shard: one scene's pair work split "
+                        "over devices, seconds per step and the difference from one device "
+                        "(strong and weak scaling)")
     b.add_argument("--contact", choices=["regressor", "potential", "exact", "hybrid"],
                    default="regressor",
                    help="energy: the pp model (default nets sand-fast or sand-potential)")
@@ -189,8 +191,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--dtype", choices=["float64", "float32"], default="float64",
                    help="cundall (packed state), energy: the state's and step's float type")
     b.add_argument("--devices", type=_positive("--devices"), default=None,
-                   help="ensemble: split the members over this many devices (on a CPU, set "
-                        "XLA_FLAGS=--xla_force_host_platform_device_count=N first)")
+                   help="ensemble: split the members over this many devices; shard: split one "
+                        "scene's pair work over 1, 2, 4, ... up to this many (default 4); on a "
+                        "CPU the process is given this many host devices")
     b.add_argument("--fixed-neighbours", action="store_true",
                    help="ensemble: keep the initial neighbour pairs (checked: drift < skin / 2)")
     b.add_argument("--json", action="store_true")

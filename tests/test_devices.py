@@ -134,3 +134,52 @@ def test_distributed_names_a_partial_environment():
 
     with pytest.raises(ValueError, match="JAXDEM_PROCESS_ID not: set all three"):
         initialize({"JAXDEM_COORDINATOR": "localhost:1", "JAXDEM_NUM_PROCESSES": "2"})
+
+
+SCENE = """
+    import json
+    import jax, jax.numpy as jnp, numpy as np
+    from jaxdem.scenes import scene
+
+    def final(backend, devices, steps):
+        sim = scene("packed", backend=backend, n=60, vertices=400, threads=1, side=0.04,
+                    fallback=None if backend == "neural" else "exact", devices=devices)
+        kick = 0.05 * jnp.sin(jnp.arange(3.0 * sim.model.n)).reshape(-1, 3)  # set it moving
+        sim.state = sim.state.replace(v=sim.state.v + kick)
+        out = sim.run(steps, chunk=250, log=lambda *_: None)
+        return sim, out
+
+    with jax.enable_x64(True):
+        one, out1 = final("neural", None, 1000)
+        four, out4 = final("neural", 4, 1000)
+        ex1, _ = final("exact", None, 40)
+        ex4, _ = final("exact", 4, 40)
+        try:
+            scene("packed", backend="neural", n=60, vertices=400, threads=1, side=0.04, devices=5)
+            refused = ""
+        except ValueError as e:
+            refused = str(e)
+        moved = float(jnp.max(jnp.linalg.norm(one.state.x - scene(
+            "packed", backend="neural", n=60, vertices=400, threads=1, side=0.04).state.x, axis=1)))
+        print(json.dumps({
+            "diff": float(np.max(np.abs(np.asarray(four.state.x) - np.asarray(one.state.x)))),
+            "diff_q": float(np.max(np.abs(np.asarray(four.state.q) - np.asarray(one.state.q)))),
+            "diff_exact": float(np.max(np.abs(np.asarray(ex4.state.x) - np.asarray(ex1.state.x)))),
+            "contacts": [int(out1["contacts_pp"].sum()), int(out4["contacts_pp"].sum())],
+            "on": len(four.state.x.sharding.device_set), "moved": moved, "refused": refused}))
+"""
+
+
+def test_one_scene_split_over_four_devices_equals_its_run_on_one():
+    """A packing of 60 sand grains set moving, its pair work split over 4 forced CPU devices
+    (each evaluates a quarter of the neighbour slots; forces summed over devices): after 1000
+    neural steps the positions equal the one-device run's to round-off (1e-6 d_eq; the sums
+    run in another order) with the same contact counts, and so do 40 steps of exact geometry
+    (manifold3d called from each device); the state lives on all four devices, and more
+    devices than the process has are refused by name."""
+    r = run_on_devices(SCENE)
+    assert r["moved"] > 1e-4  # grains moved a hundredth of their size: the check is not of rest
+    assert r["diff"] <= 1e-8 and r["diff_q"] <= 1e-6 and r["diff_exact"] <= 1e-10
+    assert r["contacts"][0] == r["contacts"][1] > 0
+    assert r["on"] == 4
+    assert "this process has 4 device(s)" in r["refused"]

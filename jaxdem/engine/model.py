@@ -58,6 +58,7 @@ class Model:
     pb_params: Any = None  # per distinct wall kernel
     table: Table = Table()  # the kernel tables (jaxdem.contact.table): static, hashable
     law: tuple[str, ...] = LAW  # contact-law parts in order (jaxdem.engine.law)
+    mesh: Any = None  # a device mesh "pairs" the pair work is split over (engine.partition)
 
     @property
     def n(self) -> int:

@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import checkpoint, effort, programs
+from . import checkpoint, effort, partition, programs
 from .model import Model, State
 from .neighbours import Neighbours, Slots
 from .scene import Scene, _wall_mu, build
@@ -41,7 +41,7 @@ class Simulation:
                  skin: float | None = None, capacity: dict | None = None,
                  max_speed: float = 100.0, workers: int = 2, dtype=jnp.float64,
                  fallback: str | None = "exact", confidence: float = 0.0,
-                 tolerance: float = 0.0):
+                 tolerance: float = 0.0, devices: int | Sequence | None = None):
         """backend: "auto" (spheres: sphere; meshes: neural), "neural", "exact" or "hybrid"
         (meshes; hybrid: the nets' classifier picks the candidates that may touch, exact geometry
         resolves them), or the name of a registered geometry kernel (`jaxdem.contact.kernels`,
@@ -56,6 +56,8 @@ class Simulation:
         a pair again only once its motion since the last evaluation exceeds tolerance x its
         overlap depth (a separated one: its gap), the volume expanded in between
         (`jaxdem.contact.incremental`, docs/PHYSICS.md).
+        devices: split each step's pair work over this many devices (a count of
+        `jax.devices()`, or a list; `engine.partition`), state replicated; None: one device.
         capacity: initial sizes of the kernels' buffers by name (`Model.buffers`: "candidates",
         "contacts", "walls", "patches", or per kind "candidates:0-1", ...), at least what the
         first evaluation needs; the others are sized from that evaluation (x 1.15); all grow,
@@ -75,6 +77,8 @@ class Simulation:
                                  f"{tolerance!r} with backend={backend!r}")
             self.model, self.state = build(scene, float(dt), backend, nets, workers, fallback,
                                            float(confidence), dtype, float(tolerance))
+            if devices is not None:
+                self.model = replace(self.model, mesh=partition.pair_mesh(devices))
             d = float(np.max(np.asarray(self.model.d_eq)))
             self.skin = 0.1 * d if skin is None else float(skin)
             self._nbr_fn, self.nbrs = self._neighbours()
@@ -139,7 +143,11 @@ class Simulation:
     def _evaluate(self, state: State, capacity: dict | None = None) -> tuple[State, dict]:
         c = self.caps if capacity is None else tuple(sorted(capacity.items()))
         slots = None if self.nbrs is None else Slots(self.nbrs.idx)
-        return programs.evaluate_program(self.model, state, slots, c)
+        return programs.evaluate_program(*self._placed(self.model, state, slots), c)
+
+    def _placed(self, *args):
+        """`args` replicated onto the devices the pair work is split over (as they are)."""
+        return args if self.model.mesh is None else partition.replicated(args, self.model.mesh)
 
     def _evaluate_sized(self, state: State, capacity: dict) -> tuple[State, dict, dict]:
         """An evaluation of `state` with buffers of at least `capacity` that held every row it
@@ -158,8 +166,8 @@ class Simulation:
         """The compiled runner of `steps`-step chunks for this Simulation's signature
         (`programs.chunk_program`); `work`: the grain-steps the caller will run (None: unknown,
         an optimised program)."""
-        run, seconds = programs.chunk_program(steps, self.caps, (self.model, self.state, self.nbrs),
-                                              work)
+        run, seconds = programs.chunk_program(
+            steps, self.caps, self._placed(self.model, self.state, self.nbrs), work)
         self.compile_seconds += seconds
         return run
 
@@ -183,7 +191,7 @@ class Simulation:
             while done < steps:
                 k = min(chunk, steps - done)
                 (state, nbrs, rows), out = self._chunk_fn(k, steps * self.model.n)(
-                    self.model, self.state, self.nbrs)
+                    *self._placed(self.model, self.state, self.nbrs))
                 need = {b: int(np.max(out[f"need_{b}"])) for b in self.capacity}
                 overflow = self.nbrs is not None and bool(nbrs.did_buffer_overflow)
                 if self._regrow(state, overflow, need, lambda: self._check(state, out), log,
@@ -230,8 +238,8 @@ class Simulation:
             fwd = jax.jit(rollout, static_argnums=(3, 4, 5, 6),
                           compiler_options=effort.options(steps * self.model.n))
             for _ in range(20):
-                final, nbrs, need = fwd(self.model, self.state, self.nbrs, steps, self.caps, False,
-                                        fixed)
+                final, nbrs, need = fwd(*self._placed(self.model, self.state, self.nbrs), steps,
+                                        self.caps, False, fixed)
                 if not self._regrow(final, bool(need["neighbours"]),
                                     {b: int(need[b]) for b in self.capacity},
                                     lambda: self._check_final(final, steps), log,

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 from ..contact.buffer import compact
 from ..contact.kernels import PairBatch, WallBatch, buffer_name
 from ..contact.rows import ContactRows, Geometry, concat
-from . import law, walls
+from . import law, partition, walls
 from .model import Model, State
 from .rigid import angular_velocity, free_rotation, to_body
 
@@ -236,7 +236,8 @@ def evaluate(model: Model, state: State, nbrs, caps: tuple = (),
     if model.table.pair:
         if not carried:
             state = carry_history(state, nbrs.idx, model.n)
-        f, t, hf, rows["pp"], diag, memory = pair_forces(model, state, nbrs.idx, omega, cap)
+        pairs = pair_forces if model.mesh is None else partition.pair_forces
+        f, t, hf, rows["pp"], diag, memory = pairs(model, state, nbrs.idx, omega, cap)
         force, torque = force + f, torque + t
         new.update(hist_f=hf, memory=memory)
         add(diag)

@@ -110,11 +110,12 @@ def similar_kn(d_eq: float, kn: float = 1e14) -> float:
 def packed_simulation(backend: str, n: int, vertices: int, threads: int, dt: float = 1e-5,
                       nets: str | None = None, d_eq: float = 0.01, side: float = 0.1,
                       fallback: str | None = "exact", tolerance: float = 0.0,
-                      kt: float | None = None, dtype=None):
+                      kt: float | None = None, dtype=None, devices: int | None = None):
     """A Simulation of the cached packed state of n `vertices`-vertex sand grains of d_eq in a
     box of `side`; `nets`: a nets directory or shipped name (default: the shipped sand nets);
     `tolerance`: the exact backend's (0: every candidate every step); `kt`: tangential
-    stiffness (default the Scene's); `dtype`: the state's and step's float type (float64)."""
+    stiffness (default the Scene's); `dtype`: the state's and step's float type (float64);
+    `devices`: split the pair work over that many devices (`engine.partition`)."""
     import jax
     import jax.numpy as jnp
 
@@ -134,7 +135,7 @@ def packed_simulation(backend: str, n: int, vertices: int, threads: int, dt: flo
             if vertices != 400:
                 bundle = retabled(bundle, shape)
         return Simulation(sc, dt=dt, backend=backend, nets=bundle, workers=threads,
-                          fallback=fallback, tolerance=tolerance,
+                          fallback=fallback, tolerance=tolerance, devices=devices,
                           dtype=jnp.float64 if dtype is None else dtype)
 
 
