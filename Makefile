@@ -57,10 +57,10 @@ paper: $(STAMP)
 	$(JAXDEM) run column_collapse --backend neural --preset paper --nets sand-fast \
 	    --set packing=$(PAPER)/packing --out $(PAPER)/collapse
 	$(JAXDEM) run triaxial --backend neural --preset paper --nets sand-fast --density dense \
-	    --out $(PAPER)/tx_dense
+	    --set speed=0.05 --set gain=4e-6 --out $(PAPER)/tx_dense_v05
 	$(JAXDEM) run triaxial --backend neural --preset paper --nets sand-fast --density loose \
-	    --out $(PAPER)/tx_loose
-	$(JAXDEM) compare $(PAPER)/tx_dense $(PAPER)/tx_loose --out $(PAPER)/tx_compare
+	    --set speed=0.05 --set gain=4e-6 --out $(PAPER)/tx_loose_v05
+	$(JAXDEM) compare $(PAPER)/tx_dense_v05 $(PAPER)/tx_loose_v05 --out $(PAPER)/tx_compare
 	$(JAXDEM) run vertex_sweep --backend both --preset paper --out $(PAPER)/sweep
 
 clean:

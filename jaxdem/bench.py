@@ -26,6 +26,13 @@ def limit_threads(threads: int | None) -> None:
                                    " --xla_cpu_multi_thread_eigen=false").strip()
 
 
+def peak_rss() -> int:
+    """The largest resident memory this process has held so far (bytes)."""
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
 def host_devices(devices: int | None) -> None:
     """Give the CPU platform `devices` devices (unless XLA_FLAGS sets a count already); call
     before JAX's first computation. Other platforms keep their own devices."""
@@ -66,7 +73,7 @@ def cundall(backend: str, n: int = 2400, vertices: int = 400, steps: int = 100,
             "contacts_per_particle": float(np.mean(out["contacts_pp"])) * 2 / n,
             "wall_contacts": float(np.mean(out["contacts_pb"])),
             "capacity": sim.capacity, "neighbour_slots": int(sim.nbrs.idx.shape[1]),
-            "tolerance": tolerance,
+            "tolerance": tolerance, "peak_rss_bytes": peak_rss(),
             "refresh_fraction": float(np.sum(out["refreshed"]) / max(1, np.sum(out["candidates"]))),
             "flagged_fraction": float(np.sum(out["flagged"]) / max(1, np.sum(out["candidates"])))}
 

@@ -12,6 +12,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     limit_threads(args.threads)
     host_devices(args.devices)
+    if args.side is None:  # the packing's box: 2400 grains in 0.1 m, others at the same height
+        from .scenes.packed import default_side
+
+        args.side = 0.04 if args.what == "ensemble" else default_side(args.n)
     if args.backend is None:
         args.backend = "exact" if args.what == "tolerance" else "neural"
     if args.what == "gradients":
@@ -50,9 +54,8 @@ def _bench_ensemble(args: argparse.Namespace) -> int:
     from .bench import ensemble
 
     n = 60 if args.n == 2400 else args.n  # the default --n is the Cundall packing's
-    side = 0.04 if args.side == 0.1 else args.side
     m = ensemble(members=args.members, n=n, steps=args.steps or 200, nets=args.nets or "sand-fast",
-                 side=side, threads=args.threads, fixed=args.fixed_neighbours,
+                 side=args.side, threads=args.threads, fixed=args.fixed_neighbours,
                  devices=args.devices)
     return _report(args, m, lambda: (
         f"{m['members']} members x {m['n']} grains x {m['steps']} steps on {m['devices']} "

@@ -185,7 +185,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="cores to use (default: all); the exact backend's worker processes too")
     b.add_argument("--nets", default=None, help="neural: a nets directory or shipped name (default sand)")
     b.add_argument("--d-eq", type=float, default=0.01, help="grain size (m)")
-    b.add_argument("--side", type=float, default=0.1, help="box side of the packing (m)")
+    b.add_argument("--side", type=float, default=None,
+                   help="box side of the packing (m; default 0.1 for 2400 grains, scaled with "
+                        "sqrt(n) to keep the packing's height; ensemble: 0.04); beyond 2400 "
+                        "grains the packing tiles copies of a simulated one")
     b.add_argument("--dt", type=float, default=1e-5)
     b.add_argument("--members", type=_positive("--members"), default=16, help="ensemble members")
     b.add_argument("--dtype", choices=["float64", "float32"], default="float64",

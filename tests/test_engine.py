@@ -486,6 +486,29 @@ def test_packed_large_grains_are_the_reference_packing_scaled():
     assert out["max_speed"].max() < 0.2 and out["contacts_pp"][-1] > 30
 
 
+def test_a_large_packing_tiles_copies_of_a_simulated_one():
+    """Beyond the grains a packing is simulated with, copies of a smaller simulated packing
+    fill the box side by side: 240 grains in an 8 cm box are 2 x 2 copies of the suite's 60
+    grains in 4 cm, each shifted by one box, inside the walls, the copies meeting without
+    deep overlaps (no two centres closer than half a grain); the box side that keeps the
+    2400-grain packing's height grows as sqrt(n)."""
+    from jaxdem.scenes.packed import default_side, packed_grains, tiled
+
+    base = packed_grains(n=60, side=0.04, log=lambda *_: None)
+    big = tiled(240, 0.01, 0.08, limit=60, log=lambda *_: None)
+    x = big["x"]
+    assert x.shape == (240, 3) and big["side"] == 0.08 and big["path"] == base["path"]
+    for k, shift in enumerate([(0, 0), (0, 0.04), (0.04, 0), (0.04, 0.04)]):
+        np.testing.assert_allclose(x[60 * k: 60 * (k + 1)], base["x"] + [*shift, 0], atol=1e-15)
+    np.testing.assert_array_equal(big["q"][60:120], base["q"])
+    assert np.all((x[:, :2] > 0) & (x[:, :2] < 0.08))
+    gaps = np.linalg.norm(x[:, None] - x[None], axis=-1) + np.eye(240)
+    assert gaps.min() > 0.005
+    fewer = tiled(237, 0.01, 0.08, limit=60, log=lambda *_: None)["x"]  # the 3 highest dropped
+    assert len(fewer) == 237 and fewer[:, 2].max() <= np.sort(x[:, 2])[236]
+    assert default_side(2400) == 0.1 and default_side(9600) == pytest.approx(0.2)
+
+
 @pytest.mark.slow
 def test_tangential_springs_follow_their_pairs_across_neighbour_rebuilds():
     """Springs are stored per neighbour slot and carried by pair: a frictional cloud gives the

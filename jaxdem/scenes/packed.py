@@ -13,6 +13,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import sys
 
 import numpy as np
 
@@ -23,6 +24,7 @@ from .registry import register_scene
 
 VERSION = 2
 REFERENCE_D = 0.01  # m: the grain size packings are made at (the paper's)
+SIMULATED = 2400  # grains: larger packings tile copies of a simulated one
 
 
 def _box_scene(side: float, height: float, damping: float = 0.7):
@@ -78,6 +80,8 @@ def packed_grains(n: int = 2400, d_eq: float = 0.01, side: float = 0.1, seed: in
     contacts a benchmark step evaluates and is at rest under `similar_kn`."""
     import jax
 
+    if n > SIMULATED:
+        return tiled(n, d_eq, side, seed, log)
     if d_eq != REFERENCE_D:
         k = d_eq / REFERENCE_D
         ref = packed_grains(n=n, d_eq=REFERENCE_D, side=round(side / k, 12), seed=seed, log=log)
@@ -88,6 +92,7 @@ def packed_grains(n: int = 2400, d_eq: float = 0.01, side: float = 0.1, seed: in
     if path.exists():
         z = np.load(path)
         return {"x": z["x"], "q": z["q"], "side": float(z["side"]), "path": str(path)}
+    log(f"making the packing of {n} grains in a {side:g} m box once (minutes; cached as {path})")
     rng = np.random.default_rng(seed)
     with jax.enable_x64(True):
         centres = _rain_spheres(n, d_eq, side, rng, log)
@@ -97,6 +102,32 @@ def packed_grains(n: int = 2400, d_eq: float = 0.01, side: float = 0.1, seed: in
     np.savez(tmp, x=x, q=q, side=side, key=key)
     os.replace(tmp, path)
     return {"x": x, "q": q, "side": side, "path": str(path)}
+
+
+def _stderr(*args) -> None:
+    """Progress of a packing being made, kept off stdout (where benchmarks print JSON)."""
+    print(*args, file=sys.stderr, flush=True)
+
+
+def default_side(n: int) -> float:
+    """The box side (m) that gives n grains of 1 cm the height of 2400 in a 0.1 m box."""
+    return 0.1 if n == SIMULATED else round(0.1 * (n / SIMULATED) ** 0.5, 6)
+
+
+def tiled(n: int, d_eq: float, side: float, seed: int = 0, log=print,
+          limit: int = SIMULATED) -> dict:
+    """n grains in a side x side box as t x t copies of one simulated packing of at most
+    `limit` grains in a box of side / t, side by side (the copies meet where the simulated
+    packing met its side walls: contacts as deep as its wall contacts), the highest extra
+    grains dropped. Settling 1e5 grains takes days here; a tiled packing has the contacts per
+    grain, and so the cost per grain, of the packing it repeats."""
+    t = int(np.ceil((n / limit) ** 0.5))
+    base = packed_grains(n=-(-n // t ** 2), d_eq=d_eq, side=round(side / t, 12), seed=seed, log=log)
+    shift = np.array([[i, j, 0.0] for i in range(t) for j in range(t)]) * base["side"]
+    x = (base["x"][None] + shift[:, None]).reshape(-1, 3)
+    q = np.tile(base["q"], (t * t, 1))
+    keep = np.sort(np.argsort(x[:, 2], kind="stable")[:n])
+    return {"x": x[keep], "q": q[keep], "side": side, "path": base["path"]}
 
 
 def similar_kn(d_eq: float, kn: float = 1e14) -> float:
@@ -122,7 +153,7 @@ def packed_simulation(backend: str, n: int, vertices: int, threads: int, dt: flo
     from ..engine import Scene, Simulation
     from ..nets import load_nets
 
-    packed = packed_grains(n=n, d_eq=d_eq, side=side)
+    packed = packed_grains(n=n, d_eq=d_eq, side=side, log=_stderr)
     side = packed["side"]
     shape = sand(vertices)
     with jax.enable_x64(True):
