@@ -36,7 +36,7 @@ def simulation(backend: str):
         return scene("packed", backend=backend, n=60, vertices=400, threads=2, side=0.04)
     d = 0.01
     x = np.stack(np.meshgrid(*[np.arange(4)] * 3, indexing="ij"), -1).reshape(-1, 3) * 1.6 * d
-    sc = Scene(damping=0.3)
+    sc = Scene.paper(damping=0.3)
     sc.add_spheres(d, x + [0, 0, 0.6 * d])
     sc.add_box((-d, -d, 0), (6 * d, 6 * d, 20 * d))
     return Simulation(sc, dt=2e-5)

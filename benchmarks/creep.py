@@ -41,7 +41,7 @@ def simulation(model: str, x, q, side: float):
     from jaxdem.shapes import sand
 
     backend, nets = MODELS[model]
-    sc = Scene(gravity=(0.0, 0.0, -9.81))
+    sc = Scene.paper(gravity=(0.0, 0.0, -9.81))
     sc.add_box((0.0, 0.0, 0.0), (side, side, 10 * side))
     sc.add_particles(sand(400), 0.01, x, q)
     return Simulation(sc, dt=DT, backend=backend, nets=nets and load_nets(nets), workers=2)

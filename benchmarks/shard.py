@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 
@@ -34,10 +35,12 @@ def render(r: dict, command: str) -> str:
         f"Nets `{r['nets']}`, float64, the cached packing; each row {r['rows'][0]['steps']} "
         "steps from the same state timed 3 times (median), `max_abs_diff` the largest position "
         "difference after those steps from the run on one device "
-        f"(`jaxdem bench shard --devices {r['devices']} --json`). The {r['devices']} devices are "
-        "host devices sharing this machine's 2 cores: the columns show what splitting the pair "
-        "work costs (the partition, the sums over devices), not what it gains on hardware "
-        "with a core or a GPU per device.", "",
+        f"(`jaxdem bench shard --devices {r['devices']} --json`), run on {r['cores']} core(s). "
+        f"The {r['devices']} devices are host devices sharing those cores: the columns show what "
+        "splitting the pair work costs (the partition, the sums over devices), not what it "
+        "gains on hardware with a core or a GPU per device. From a packing at rest the runs "
+        "agree to the bit over these steps; a moving packing over 1000 steps agrees to 1e-8 m "
+        "(`tests/test_devices.py`).", "",
         "| scaling | devices | grains | ms per step | Cundall | max_abs_diff (m) |",
         "|---|---|---|---|---|---|"]
     lines += [f"| {m['scaling']} | {m['devices']} | {m['n']} | {1e3 * m['seconds']:.1f} | "
@@ -55,6 +58,7 @@ def main() -> int:
     r = load_results(args.json)
     if "rows" not in r:
         r = {"nets": args.nets, "devices": args.devices,
+             "cores": len(os.sched_getaffinity(0)),
              "rows": measure(args.nets, args.devices, args.steps)}
         save_json(args.json, r)
     print(json.dumps(r))

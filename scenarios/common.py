@@ -21,14 +21,16 @@ import jax
 import numpy as np
 
 from jaxdem import analysis
+from jaxdem.engine import Scene
 from jaxdem.rotations import random_quaternions
 
 G = 9.81
 RHO = 2650.0
-# The paper's k_t = 1e5, read as N/m over a typical 1 cm grain contact area of 3e-5 m^2. Taken
-# as N/m^3 in this code's law (dF_t = -k_t A v_t dt) it gives springs of 0.1-3 N/m (areas of
-# 1e-6 to 3e-5 m^2), so soft that friction never mobilises (README, "Note on the paper's k_t").
-KT = 3e9
+# The Scene's default k_t: the paper's 1e5 read as N/m over a typical 1 cm grain contact area
+# of 3e-5 m^2. Taken as N/m^3 in this code's law (dF_t = -k_t A v_t dt) it gives springs of
+# 0.1-3 N/m (areas of 1e-6 to 3e-5 m^2), so soft that friction never mobilises (README, "Note
+# on the paper's k_t").
+KT = Scene.kt
 # The contact law's settings a packing or collapse may change (`--set mu=0.5`): the paper's
 # friction 0.3 between grains and against the walls (wall_mu None: mu; a list: one per wall), KT.
 MATERIAL = {"mu": 0.3, "wall_mu": None, "kt": KT}

@@ -416,10 +416,11 @@ def test_neural_backend_names_a_missing_pair_kind():
 def test_triaxial_stress_path_isotropic_then_constant_axial_velocity():
     """A servo box of 64 spheres: isotropic 100 kPa on every face (the fixed floor carries it by
     equilibrium), then the top wall moves down at constant speed while the lateral servos keep
-    100 kPa and the axial stress rises."""
+    100 kPa and the axial stress rises. At the paper's printed k_t (friction barely mobilised)
+    the lateral servos hold 100 kPa to 3 % throughout."""
     rng = np.random.default_rng(0)
     g = np.stack(np.meshgrid(*[np.arange(4)] * 3, indexing="ij"), -1).reshape(-1, 3) * D + 0.5 * D
-    sc = Scene(gravity=(0, 0, 0), mu=0.3, damping=0.7)
+    sc = Scene.paper(gravity=(0, 0, 0), mu=0.3, damping=0.7)
     sc.add_box((0, 0, 0), (4.3 * D,) * 3, top=True, servo_stress=1e5, servo_gain=2e-6)
     sc.add_spheres(D, g + rng.uniform(-0.02, 0.02, g.shape) * D)
     sim = Simulation(sc, dt=1e-5)
@@ -575,3 +576,15 @@ def test_a_blow_up_that_leaves_the_domain_is_reported_not_followed(how, message)
             else:
                 sim.rollout(2000, log=lambda *_: None)
         assert np.array_equal(sim.domain[1] - sim.domain[0], before)
+
+
+def test_scene_defaults_are_the_scenarios_and_the_paper_one_call_away():
+    """`Scene()` has the material the scenarios run with (k_t 3e9 N/m^3, mu 0.3, the paper's kn
+    and damping); `Scene.paper()` the paper's printed k_t = 1e5, other fields as given."""
+    from scenarios.common import MATERIAL
+
+    sc = Scene()
+    assert (sc.kt, sc.mu, sc.kn, sc.damping) == (MATERIAL["kt"], MATERIAL["mu"], 1e14, 0.7)
+    assert MATERIAL["kt"] == 3e9
+    paper = Scene.paper(damping=0.2)
+    assert (paper.kt, paper.mu, paper.kn, paper.damping) == (1e5, 0.3, 1e14, 0.2)

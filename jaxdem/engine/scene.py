@@ -33,6 +33,9 @@ from .step import step
 from .walls import WallSpec, build as build_walls
 
 
+PAPER_KT = 1e5  # the paper's printed tangential stiffness, taken as N/m^3
+
+
 @dataclass
 class _Group:
     shape: Shape | None  # None: analytic sphere
@@ -46,13 +49,22 @@ class _Group:
 
 @dataclass
 class Scene:
-    """Particles, walls, materials and gravity (SI units)."""
+    """Particles, walls, materials and gravity (SI units). The defaults are the values every
+    scenario uses: the paper's kn, mu and damping, and kt = 3e9 N/m^3, the paper's k_t = 1e5
+    read as N/m over a 1 cm grain's contact area (literally, in this law's N/m^3, it never
+    mobilises friction); `Scene.paper()` has the paper's printed k_t."""
 
     gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)
-    kn: float = 1e14
-    kt: float = 1e5
+    kn: float = 1e14  # N/m^5: F = kn V A
+    kt: float = 3e9  # N/m^3: dF_t = -kt A v_t dt
     mu: float = 0.3
     damping: float = 0.7
+
+    @classmethod
+    def paper(cls, **kw) -> "Scene":
+        """A Scene with the paper's printed constants (kn 1e14, k_t 1e5, mu 0.3, damping 0.7),
+        the rest as given."""
+        return cls(**{"kn": 1e14, "kt": PAPER_KT, "mu": 0.3, "damping": 0.7, **kw})
     # particle-wall friction (None: mu), one value or one per wall in the order they were added;
     # 0 for membrane-like walls
     wall_mu: float | Sequence[float] | None = None

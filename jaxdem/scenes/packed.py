@@ -30,7 +30,7 @@ SIMULATED = 2400  # grains: larger packings tile copies of a simulated one
 def _box_scene(side: float, height: float, damping: float = 0.7):
     from ..engine import Scene
 
-    sc = Scene(gravity=(0.0, 0.0, -9.81), damping=damping)
+    sc = Scene.paper(gravity=(0.0, 0.0, -9.81), damping=damping)
     sc.add_box((0.0, 0.0, 0.0), (side, side, height))
     return sc
 
@@ -145,7 +145,7 @@ def packed_simulation(backend: str, n: int, vertices: int, threads: int, dt: flo
     """A Simulation of the cached packed state of n `vertices`-vertex sand grains of d_eq in a
     box of `side`; `nets`: a nets directory or shipped name (default: the shipped sand nets);
     `tolerance`: the exact backend's (0: every candidate every step); `kt`: tangential
-    stiffness (default the Scene's); `dtype`: the state's and step's float type (float64);
+    stiffness (default the paper's printed 1e5, at which the benchmarks' figures were measured); `dtype`: the state's and step's float type (float64);
     `devices`: split the pair work over that many devices (`engine.partition`)."""
     import jax
     import jax.numpy as jnp
@@ -157,7 +157,8 @@ def packed_simulation(backend: str, n: int, vertices: int, threads: int, dt: flo
     side = packed["side"]
     shape = sand(vertices)
     with jax.enable_x64(True):
-        sc = Scene(gravity=(0.0, 0.0, -9.81), kn=similar_kn(d_eq), **({} if kt is None else {"kt": kt}))
+        sc = Scene.paper(gravity=(0.0, 0.0, -9.81), kn=similar_kn(d_eq),
+                         **({} if kt is None else {"kt": kt}))
         sc.add_box((0.0, 0.0, 0.0), (side, side, 10 * side))
         sc.add_particles(shape, d_eq, packed["x"], packed["q"])
         bundle = None
