@@ -24,6 +24,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .engine.model import Model, State
+from .engine.partition import device_list
 from .engine.rollout import Rollout
 
 
@@ -67,11 +68,7 @@ def replicated(tree, devices: int | Sequence, members: int):
 def member_mesh(devices: int | Sequence, members: int) -> Mesh:
     """A one-axis mesh "members" over `devices` (a count of `jax.devices()`, or a list), which
     must divide the member count."""
-    devs = list(jax.devices()[:devices]) if isinstance(devices, int) else list(devices)
-    if isinstance(devices, int) and (devices < 1 or devices > len(jax.devices())):
-        raise ValueError(f"devices={devices}: this process has {len(jax.devices())} device(s) "
-                         "(on a CPU, XLA_FLAGS=--xla_force_host_platform_device_count=N before "
-                         "jax is imported makes N)")
+    devs = device_list(devices)
     if members % len(devs):
         raise ValueError(f"{members} members do not split evenly over {len(devs)} devices: "
                          f"give a multiple of {len(devs)} members")

@@ -26,15 +26,20 @@ Array = jax.Array
 AXIS = "pairs"
 
 
+def device_list(devices: int | Sequence) -> list:
+    """`devices` as a list: a count of `jax.devices()` (checked against what there is) or a list."""
+    if not isinstance(devices, int):
+        return list(devices)
+    if not 1 <= devices <= len(jax.devices()):
+        raise ValueError(f"devices={devices}: this process has {len(jax.devices())} device(s) "
+                         "(on a CPU, XLA_FLAGS=--xla_force_host_platform_device_count=N before "
+                         "jax's first computation makes N)")
+    return list(jax.devices()[:devices])
+
+
 def pair_mesh(devices: int | Sequence) -> Mesh:
     """A one-axis mesh "pairs" over `devices`: a count of `jax.devices()` or a list."""
-    if isinstance(devices, int):
-        if not 1 <= devices <= len(jax.devices()):
-            raise ValueError(f"devices={devices}: this process has {len(jax.devices())} device(s) "
-                             "(on a CPU, XLA_FLAGS=--xla_force_host_platform_device_count=N before "
-                             "jax's first computation makes N)")
-        devices = jax.devices()[:devices]
-    return Mesh(np.asarray(list(devices)), (AXIS,))
+    return Mesh(np.asarray(device_list(devices)), (AXIS,))
 
 
 def replicated(tree, mesh: Mesh):
