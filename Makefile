@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test test-fast bench nets paper clean
+.PHONY: demo test test-fast docs bench nets paper clean
 
 # `make test` runs the whole suite on two pytest-xdist workers, one per core, a test file at a time
 # (module fixtures are built once); the longest files are named first so that they start first.
@@ -27,6 +27,14 @@ demo: $(STAMP)
 	$(VENV)/bin/jaxdem evaluate --nets sand --data out/demo/sand_pp out/demo/sand_pb \
 	    --plots out/demo/nets_sand
 	$(VENV)/bin/jaxdem run packing --backend neural --preset quick --out out/demo/packing
+	@echo ""
+	@echo "make demo made, under out/demo/:"
+	@echo "  sand_pp.png, sand_pb.png    what the paper's sampler drew (datasets sand_pp/, sand_pb/)"
+	@echo "  nets_sand/pp.png, pb.png    the shipped sand nets against exact geometry on those poses"
+	@echo "  packing/packing.png         200 grains settling: heights, speeds, unbalanced force"
+	@echo "  packing/metrics.json        porosity, contacts, Cundall number of that run"
+	@echo "  packing/vtk/series.pvd      the grains over time: open it in ParaView"
+	@echo "next: README.md (quickstart), notebooks/, make docs (API reference)"
 
 test: $(STAMP)
 	$(PY) -m pytest -q -n 2 --dist loadfile --durations=30 $(TESTS)
@@ -34,6 +42,13 @@ test: $(STAMP)
 # The inner loop: every test but those marked slow, under 5 minutes on 2 cores; CI runs `make test`.
 test-fast: $(STAMP)
 	$(PY) -m pytest -q --durations=15 -m "not slow" tests
+
+# The API reference, built from the docstrings by pdoc, a page per module: out/api/index.html.
+API_OUT ?= out/api
+API_MODULES = $(subst /,.,$(basename $(sort $(shell find jaxdem scenarios -name '*.py' ! -name '__init__.py'))))
+docs: $(STAMP)
+	$(PY) -m pdoc --docformat markdown -o $(API_OUT) jaxdem scenarios $(API_MODULES)
+	@echo "API reference: $(API_OUT)/index.html"
 
 bench: $(STAMP)
 	$(PY) benchmarks/geometry.py --out docs/BENCHMARKS.md

@@ -23,12 +23,10 @@ sys.path.insert(0, str(ROOT / "training"))
 from pretrained import data_dir  # noqa: E402
 
 from jaxdem.nets import pretrained  # noqa: E402
+from jaxdem.nets.build import PAPER_FIG14  # noqa: E402
 from jaxdem.nets.bundle import PRETRAINED_DIR  # noqa: E402
 
 MARK_BEGIN, MARK_END = "<!-- nets-pretrained:begin -->", "<!-- nets-pretrained:end -->"
-PAPER = {"sphere": {"pp": (99.25, 3.10e-3), "pb": (99.73, 2.41e-3)},
-         "sand": {"pp": (96.29, 1.73e-2), "pb": (99.48, 4.66e-3)},
-         "bolt": {"pp": (94.87, 4.79e-2), "pb": (99.12, 1.33e-2)}}
 TARGET = {("sand", "pp"): (99.0, 5e-3), ("sand", "pb"): (99.8, 1.5e-3),
           ("sand-patch", "pp"): (99.0, 5e-3), ("sand-patch", "pb"): (99.8, 1.5e-3),
           ("sphere", "pp"): (99.7, None), ("bolt", "pp"): (97.5, 1.5e-2)}
@@ -74,7 +72,7 @@ def render(results: dict) -> str:
     for name in NAMES:
         for kind in ("pp", "pb"):
             r = results[name]["report"][kind]
-            pa, pm = PAPER[BASE.get(name, name)][kind]
+            pa, pm = PAPER_FIG14[BASE.get(name, name)][kind]
             lines.append(f"| {name} | {kind} | {r['accuracy']:.2f} | {pa:.2f} | {r['mae_mean']:.2e} | "
                          f"{pm:.2e} | {verdict(name, kind, r['accuracy'], r['mae_mean'])} |")
     lines += ["", "Per-feature MAE:", "", "| nets | kind | " + " | ".join(

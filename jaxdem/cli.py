@@ -132,6 +132,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--plots", default=None, help="directory for predicted-vs-exact PNGs")
     e.add_argument("--json", action="store_true")
     _add_run_parser(sub)
+    from .nets_cli import add_parser as add_nets_parser
+
+    add_nets_parser(sub, _positive)
     c = sub.add_parser("compare", help="runs of one scenario side by side: their curves overlaid "
                                        "and a table of their metrics against the first run's")
     c.add_argument("runs", nargs="+", metavar="RUN",
@@ -227,8 +230,19 @@ def _add_run_parser(sub: "argparse._SubParsersAction") -> None:
     r.add_argument("--preset", choices=presets, default="quick",
                    help="paper: the paper's sizes; quick: scaled down, minutes on 2 cores")
     r.add_argument("--density", choices=["dense", "loose"], default="dense", help=taking("density"))
-    r.add_argument("--nets", default=None,
-                   help=f"neural: a nets directory or shipped name ({taking('nets')})")
+    r.add_argument("--nets", default=None, nargs="+",
+                   help=f"neural: a nets directory (e.g. from `jaxdem nets build`) or shipped "
+                        f"name; a mixture takes each species' and the pair's ({taking('nets')})")
+    r.add_argument("--shape", default=None,
+                   help=f"the grains: a library shape or a STL/OBJ/PLY file (default sand; "
+                        f"{taking('shape')})")
+    r.add_argument("--n-vertices", type=_positive("--n-vertices"), default=None,
+                   help="--shape's mesh is remeshed to this many vertices (default 400)")
+    r.add_argument("--shape-b", default=None, help="a second species of this shape (a mixture)")
+    r.add_argument("--fraction-b", type=float, default=None,
+                   help="the share of grains of the second species (e.g. 0.3)")
+    r.add_argument("--scale-b", type=float, default=None,
+                   help="the second species' size over the first's (default 1)")
     r.add_argument("--out", required=True, help="output directory (resumed if it holds a run)")
     r.add_argument("--n", type=_positive("--n"), default=None, help="number of grains")
     r.add_argument("--steps", type=_positive("--steps"), default=None,
@@ -242,6 +256,9 @@ def _add_run_parser(sub: "argparse._SubParsersAction") -> None:
                    help=f"exact backend ({taking('workers')}): manifold3d worker processes "
                         "(default 2)")
     r.add_argument("--seed", type=int, default=0, help=taking("seed"))
+    r.add_argument("--no-progress", dest="progress", action="store_false",
+                   help=f"no progress bar (simulated time, Cundall number, ETA per stage) on "
+                        f"stderr ({taking('progress')})")
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a preset field, e.g. --set duration=0.3 --set side=0.03 (JSON values)")
 
@@ -332,6 +349,7 @@ def cmd_dataset(args: argparse.Namespace) -> int:
 
 def cmd_run(args: argparse.Namespace) -> int:
     from scenarios import registry
+    from scenarios.common import GRAINS
 
     sc = registry.get(args.scene)
     if args.backend not in sc.backends:
@@ -341,8 +359,14 @@ def cmd_run(args: argparse.Namespace) -> int:
     for flag in ("tol", "workers"):
         if getattr(args, flag) is not None and flag not in sc.options:
             raise ValueError(f"--{flag} is for {_taking(registry, flag)}, not {sc.name}")
-    kw = {"n": args.n, "dt": args.dt, **{k: getattr(args, k) for k in sc.options},
-          **_overrides(args.set)}
+    grains = {k: getattr(args, k) for k in GRAINS if getattr(args, k) is not None}
+    if grains and "shape" not in sc.options:
+        raise ValueError(f"--{next(iter(grains)).replace('_', '-')} is for "
+                         f"{_taking(registry, 'shape')}, not {sc.name}")
+    kw = {"n": args.n, "dt": args.dt, **{k: getattr(args, k) for k in sc.options if k != "shape"},
+          **grains, **_overrides(args.set)}
+    if isinstance(kw.get("nets"), list) and len(kw["nets"]) == 1:
+        kw["nets"] = kw["nets"][0]
     m = sc.run(args.backend, args.preset, args.out, **kw)
     print(f"{sc.name} ({args.backend}, {args.preset}) -> {args.out}: " + ", ".join(
         f"{k} {m[k]:.4g}" if isinstance(m[k], float) else f"{k} {m[k]}" for k in sc.metrics if k in m))
@@ -367,6 +391,12 @@ def _overrides(items: list[str]) -> dict:
     return out
 
 
+def _nets(args: argparse.Namespace) -> int:
+    from .nets_cli import cmd_nets
+
+    return cmd_nets(args)
+
+
 def cmd_compare(args: argparse.Namespace) -> int:
     from .compare import compare
 
@@ -376,7 +406,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 
 COMMANDS = {"dataset": cmd_dataset, "train": cmd_train, "evaluate": cmd_evaluate, "run": cmd_run,
-            "bench": _bench, "compare": cmd_compare}
+            "bench": _bench, "nets": _nets, "compare": cmd_compare}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

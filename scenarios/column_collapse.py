@@ -16,7 +16,8 @@ import numpy as np
 from jaxdem import analysis
 
 from . import packing
-from .common import MATERIAL, Recorder, config, contact_summary, plot_series, save_figure, write_metrics
+from .common import GRAINS, MATERIAL, Recorder, config, contact_summary, plot_series, save_figure, \
+    write_metrics
 from .registry import Scenario, register
 
 PRESETS = {
@@ -67,24 +68,25 @@ def _start_from(sim, run_dir: Path, cfg: dict) -> None:
 
     prog = json.loads((run_dir / "progress.json").read_text())
     theirs = prog["config"]
-    for k in ("n", "side", "seed", "dt"):
+    for k in ("n", "side", "seed", "dt", *GRAINS):
         if theirs.get(k) != cfg.get(k):
             raise ValueError(f"--set packing={run_dir}: that packing has {k} = {theirs.get(k)}, this "
-                             f"column {cfg.get(k)}; pack with the same n, side, seed and dt")
+                             f"column {cfg.get(k)}; pack with the same n, side, seed, dt and grains")
     if cfg.get("width", cfg["side"]) != theirs.get("width", theirs["side"]):
         raise ValueError(f"--set packing={run_dir}: the box widths differ")
     sim.restore(run_dir / "checkpoint")
 
 
 def run(backend: str = "neural", preset: str = "quick", out: str | Path = "out/column_collapse",
-        nets=None, seed: int = 0, log=print, **overrides) -> dict:
+        nets=None, seed: int = 0, log=print, progress: bool = False,
+        **overrides) -> dict:
     """Pack, remove the x+ wall, let the column collapse; writes the outputs, returns metrics."""
     cfg = config(PRESETS, preset, backend, nets, seed=seed, overrides=overrides)
     out = Path(out)
     with jax.enable_x64(True):
         sim, shapes = packing.build(cfg, backend, nets)
         rec = _Collapse(sim, shapes, out, cfg, cfg["every"], cfg["vtk_every"], log=log,
-                        extendable=("collapse",))
+                        extendable=("collapse",), progress=progress)
         if cfg["packing"] and not rec.resumed:  # start from a finished packing run's state
             _start_from(sim, Path(cfg["packing"]), cfg)
         rec.stage("pack", 0 if cfg["packing"] else int(round(cfg["duration"] / cfg["dt"])))
@@ -124,4 +126,4 @@ register(Scenario(
              "repose_angle_deg": "angle of a line fitted to the free surface",
              "run_out": "front's travel beyond the removed wall (m)",
              "cundall": "steps x grains / wall second"},
-    options=("nets", "seed", "tol", "workers")))
+    options=("nets", "seed", "tol", "workers", "shape", "progress")))

@@ -19,10 +19,12 @@ from typing import Callable
 
 import jax
 import numpy as np
+from tqdm import tqdm
 
 from jaxdem import analysis
 from jaxdem.engine import Scene
 from jaxdem.rotations import random_quaternions
+from jaxdem.shapes import Shape, make_shape
 
 G = 9.81
 RHO = 2650.0
@@ -36,7 +38,10 @@ KT = Scene.kt
 MATERIAL = {"mu": 0.3, "wall_mu": None, "kt": KT}
 
 
-def lattice(n: int, lo, hi, spacing: float, rng: np.random.Generator, jitter: float = 0.05) -> np.ndarray:
+JITTER = 0.05  # the lattice's random offset per coordinate, in spacings
+
+
+def lattice(n: int, lo, hi, spacing: float, rng: np.random.Generator, jitter: float = JITTER) -> np.ndarray:
     """n centres on a cubic lattice filling [lo, hi] in x and y, layer after layer upwards from
     lo[2], with a small random offset: grains inserted at once, without overlap."""
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
@@ -52,15 +57,19 @@ def lattice(n: int, lo, hi, spacing: float, rng: np.random.Generator, jitter: fl
 
 
 def scenario_nets(cfg: dict, backend: str, nets):
-    """The nets of a neural run: given ones (a ContactNets or list, or a directory or shipped
-    name), else cfg["nets"] (quick presets use the fast tier 'sand-fast'). A specimen restored
+    """The nets of a neural run: given ones (a ContactNets, a directory or shipped name, or a
+    list of them for a mixture), else cfg["nets"] (None: shipped nets found by mesh) (quick presets use the fast tier 'sand-fast'). A specimen restored
     from another run's configuration is so evaluated by the nets asked for, not its own."""
     from jaxdem.nets import load_nets
 
     if backend != "neural":
         return None
     nets = cfg["nets"] if nets is None else nets
-    return load_nets(nets) if isinstance(nets, (str, Path)) else nets
+    if isinstance(nets, (str, Path)):
+        return load_nets(nets)
+    if isinstance(nets, (list, tuple)):
+        return [load_nets(x) if isinstance(x, (str, Path)) else x for x in nets]
+    return nets
 
 
 CHECKPOINT_SECONDS = 600.0  # a run also checkpoints after a sample this long after its last
@@ -68,6 +77,56 @@ CHECKPOINT_SECONDS = 600.0  # a run also checkpoints after a sample this long af
 # settings every scenario takes besides its preset's: the box's y extent (packings), and the
 # exact backend's tolerance and worker processes (jaxdem.engine.Simulation)
 ENGINE = ("width", "tol", "workers")
+# The grains of a packing, collapse or triaxial run (`jaxdem run --shape ...`), kept in a run's
+# configuration only when given (absent: 400-vertex sand): the shape, a library name or a mesh
+# file remeshed to n_vertices, and a second species, a fraction_b of the grains of shape_b
+# (absent: the same shape) at scale_b times the size.
+GRAINS = ("shape", "n_vertices", "shape_b", "fraction_b", "scale_b")
+
+
+def grain_species(cfg: dict) -> list[tuple[Shape, float]]:
+    """(shape, size factor) of each of the run's one or two species of grain."""
+    nv = int(cfg.get("n_vertices", 400))
+    a = make_shape(cfg.get("shape", "sand"), nv)
+    f = float(cfg.get("fraction_b", 0.0))
+    if not 0.0 <= f < 1.0:
+        raise ValueError(f"fraction_b {f} must lie in [0, 1): the share of grains of the second species")
+    if f == 0.0:
+        if cfg.get("shape_b") is not None or float(cfg.get("scale_b", 1.0)) != 1.0:
+            raise ValueError("--shape-b / --scale-b define a second species: give its share "
+                             "with --fraction-b (e.g. 0.3)")
+        return [(a, 1.0)]
+    b = a if cfg.get("shape_b") is None else make_shape(cfg["shape_b"], nv)
+    scale = float(cfg.get("scale_b", 1.0))
+    if scale <= 0 or (b.same_mesh(a) and scale == 1.0):
+        raise ValueError("--fraction-b mixes in a second species: give it another shape "
+                         "(--shape-b) or a positive size ratio other than 1 (--scale-b)")
+    return [(a, 1.0), (b, scale)]
+
+
+def lattice_spacing(cfg: dict, species: list[tuple[Shape, float]], d_eq: float) -> float:
+    """Lattice spacing for grains of d_eq (times each species' size factor). The default sand
+    grains keep the lattice the reference runs started from, 2.05 bounding radii (their meshes
+    fill a third of the bounding sphere and do not touch at the start); named grains, which may
+    fill theirs (spheres), get one wide enough that the lattice's jitter never lets two bounding
+    spheres cross."""
+    r = max(shape.r_bound * k for shape, k in species) * d_eq
+    return 2.05 * r if not set(GRAINS) & set(cfg) else 2.05 * r / (1 - 2 * JITTER)
+
+
+def add_grains(scene: Scene, species: list[tuple[Shape, float]], fraction_b: float,
+               d_eq: float, x: np.ndarray, rng: np.random.Generator) -> list[Shape]:
+    """Grains at the sites x, randomly oriented; with two species a random fraction_b of the
+    sites holds the second. Returns the shapes, one per species, in the scene's order."""
+    q = random_orientations(len(x), rng)
+    if len(species) == 1:
+        scene.add_particles(species[0][0], d_eq, x, q)
+        return [species[0][0]]
+    is_b = np.zeros(len(x), bool)
+    is_b[rng.permutation(len(x))[:int(round(fraction_b * len(x)))]] = True
+    for (shape, k), sel in zip(species, (~is_b, is_b)):
+        scene.add_particles(shape, d_eq * k, x[sel], q[sel])
+    return [shape for shape, _ in species]
 
 
 def simulation_options(cfg: dict) -> dict:
@@ -80,14 +139,18 @@ def config(presets: dict, preset: str, backend: str, nets, **fields) -> dict:
     if preset not in presets:
         raise ValueError(f"unknown preset {preset!r}: use {sorted(presets)}")
     over = {k: v for k, v in fields.pop("overrides", {}).items() if v is not None}
-    unknown = sorted(set(over) - set(presets[preset]) - set(ENGINE))
+    unknown = sorted(set(over) - set(presets[preset]) - set(ENGINE) - set(GRAINS))
     if unknown:
         raise ValueError(f"unknown setting(s) {unknown}: this scenario has {sorted(presets[preset])}")
     cfg = {**presets[preset], **over, "preset": preset, "backend": backend, **fields}
-    if isinstance(nets, str):
-        cfg["nets"] = nets
+    if isinstance(nets, (str, Path)):
+        cfg["nets"] = str(nets)
+    elif isinstance(nets, (list, tuple)) and all(isinstance(x, (str, Path)) for x in nets):
+        cfg["nets"] = [str(x) for x in nets]
     elif nets is not None:
         cfg["nets"] = "given"
+    elif "shape" in over or "shape_b" in over:
+        cfg["nets"] = None  # the preset's nets are sand's: the shipped nets of these meshes, if any
     return cfg
 
 
@@ -119,9 +182,11 @@ class Recorder:
 
     def __init__(self, sim, shapes, out, config: dict, every: int, vtk_every: int = 0,
                  checkpoint_every: int = 20, log: Callable[[str], None] = print,
-                 extendable: tuple[str, ...] = ()):
+                 extendable: tuple[str, ...] = (), progress: bool = False):
         """extendable: config keys that lengthen the last stage; a finished or interrupted run
-        resumed with larger values of them (and nothing else changed) is extended."""
+        resumed with larger values of them (and nothing else changed) is extended. progress: a
+        bar per stage on stderr (simulated time, Cundall number, ETA)."""
+        self.progress_bar = progress
         self.sim, self.shapes, self.out = sim, list(shapes), Path(out)
         self.every, self.vtk_every, self.ckpt_every, self.log = every, vtk_every, checkpoint_every, log
         self.out.mkdir(parents=True, exist_ok=True)
@@ -166,19 +231,26 @@ class Recorder:
         if done == 0 and not self.series:
             self.sample(name)  # the initial state
         saved = time.perf_counter()
+        bar = tqdm(total=total, initial=done, desc=name, unit="sample", leave=True,
+                   disable=not self.progress_bar or done >= total)
         for k in range(done, total):
             t0 = time.perf_counter()
             self.sim.run(self.every, chunk=self.every, log=self.log)
             jax.block_until_ready(self.sim.state.x)
-            self.progress["seconds"] += time.perf_counter() - t0
+            took = time.perf_counter() - t0
+            self.progress["seconds"] += took
             self.progress["steps"] += self.every
             self.progress["stages"][name] = k + 1
             self.sample(name)
+            bar.set_postfix_str(f"t {float(self.sim.state.t):.4g} s, Cundall "
+                                f"{self.sim.model.n * self.every / took:.3g}", refresh=False)
+            bar.update()
             due = (self.ckpt_every and (k + 1) % self.ckpt_every == 0) or \
                 time.perf_counter() - saved > CHECKPOINT_SECONDS  # slow runs: by wall time too
             if due and k + 1 < total:
                 self.checkpoint()
                 saved = time.perf_counter()
+        bar.close()
         self.progress["stages"][name] = total
         self.checkpoint()
 

@@ -12,10 +12,9 @@ import jax
 import numpy as np
 
 from jaxdem import analysis
-from jaxdem.shapes import sand
-
-from .common import MATERIAL, Recorder, config, contact_summary, lattice, plot_force_distribution, plot_rose, \
-    plot_series, presize, random_orientations, scenario_nets, simulation_options, write_metrics
+from .common import MATERIAL, Recorder, add_grains, config, contact_summary, grain_species, lattice, \
+    lattice_spacing, plot_force_distribution, plot_rose, plot_series, presize, scenario_nets, \
+    simulation_options, write_metrics
 from .registry import Scenario, register
 
 PRESETS = {
@@ -28,23 +27,23 @@ D_EQ = 0.01
 
 
 def build(cfg: dict, backend: str, nets=None):
-    """The Simulation of a packing: grains on a lattice above the floor of an open box of
-    cfg["side"] (x) by cfg.get("width", side) (y), of the friction and tangential stiffness
+    """The Simulation of a packing: grains (`grain_species`: sand unless cfg names a shape or a
+    mixture) on a lattice above the floor of an open box of cfg["side"] (x) by
+    cfg.get("width", side) (y), of the friction and tangential stiffness
     cfg["mu"], cfg["wall_mu"] (None: mu) and cfg["kt"] (MATERIAL: the paper's)."""
     from jaxdem.engine import Scene, Simulation
 
-    shape = sand(400)
+    species = grain_species(cfg)
     rng = np.random.default_rng(cfg["seed"])
-    spacing = 2.05 * shape.r_bound * D_EQ
     side, width = cfg["side"], cfg.get("width", cfg["side"])  # x and y extents of the box
-    x = lattice(cfg["n"], (0, 0, 0), (side, width, 0), spacing, rng)
+    x = lattice(cfg["n"], (0, 0, 0), (side, width, 0), lattice_spacing(cfg, species, D_EQ), rng)
     scene = Scene(gravity=(0, 0, -9.81), mu=cfg["mu"], wall_mu=cfg["wall_mu"], kt=cfg["kt"])
     scene.add_box((0, 0, 0), (side, width, 10 * max(side, width)))
-    scene.add_particles(shape, D_EQ, x, random_orientations(cfg["n"], rng))
+    shapes = add_grains(scene, species, cfg.get("fraction_b", 0.0), D_EQ, x, rng)
     sim = Simulation(scene, dt=cfg["dt"], backend=backend, nets=scenario_nets(cfg, backend, nets),
                      **simulation_options(cfg))
     presize(sim)
-    return sim, [shape]
+    return sim, shapes
 
 
 def assembly(rec: Recorder, side: float, width: float) -> tuple[float, float, np.ndarray]:
@@ -97,14 +96,15 @@ def plots(rec: Recorder, out: Path, title: str) -> list[str]:
 
 
 def run(backend: str = "neural", preset: str = "quick", out: str | Path = "out/packing",
-        nets=None, seed: int = 0, log=print, **overrides) -> dict:
+        nets=None, seed: int = 0, log=print, progress: bool = False,
+        **overrides) -> dict:
     """Insert, settle, measure; writes metrics.json, series.npz, vtk/series.pvd and PNGs."""
     cfg = config(PRESETS, preset, backend, nets, seed=seed, overrides=overrides)
     out = Path(out)
     with jax.enable_x64(True):
         sim, shapes = build(cfg, backend, nets)
         rec = Recorder(sim, shapes, out, cfg, cfg["every"], cfg["vtk_every"], log=log,
-                       extendable=("duration",))
+                       extendable=("duration",), progress=progress)
         rec.stage("settle", int(round(cfg["duration"] / cfg["dt"])))
         rec.frame()
         rec.checkpoint()
@@ -120,4 +120,4 @@ register(Scenario(
     metrics={"porosity": "porosity of the assembly, wall to wall, floor to the mean surface",
              "height": "highest grain top (m)",
              "cundall": "steps x grains / wall second"},
-    options=("nets", "seed", "tol", "workers")))
+    options=("nets", "seed", "tol", "workers", "shape", "progress")))

@@ -26,10 +26,9 @@ import numpy as np
 from jaxdem import analysis
 from jaxdem.compare import write_curves
 from jaxdem.scenes import register_scene
-from jaxdem.shapes import sand
-
-from .common import KT, RHO, Recorder, atomic_json, config, contact_summary, lattice, plot_series, \
-    presize, random_orientations, scenario_nets, simulation_options, write_metrics
+from .common import KT, RHO, Recorder, add_grains, atomic_json, config, contact_summary, \
+    grain_species, lattice, lattice_spacing, plot_series, presize, scenario_nets, \
+    simulation_options, write_metrics
 from .registry import Scenario, register
 
 PRESETS = {
@@ -49,20 +48,20 @@ def build(cfg: dict, backend: str, nets=None, **kw):
     workers)."""
     from jaxdem.engine import Scene, Simulation
 
-    shape = sand(400)
+    species = grain_species(cfg)
     rng = np.random.default_rng(cfg["seed"])
-    spacing = 2.05 * shape.r_bound * D_EQ
+    spacing = lattice_spacing(cfg, species, D_EQ)
     k = int(np.ceil((cfg["n"] / cfg["aspect"]) ** (1 / 3)))  # lattice sites per base edge
     side = k * spacing
     x = lattice(cfg["n"], (0, 0, 0), (side, side, 0), spacing, rng)
     scene = Scene(gravity=(0, 0, 0), mu=DENSITY[cfg["density"]], kn=cfg["kn"], kt=KT, wall_mu=0.0)
     scene.add_box((0, 0, 0), (side, side, spacing * np.ceil(cfg["n"] / k ** 2)),
                   top=True, servo_stress=STRESS, servo_gain=cfg["gain"])
-    scene.add_particles(shape, D_EQ, x, random_orientations(cfg["n"], rng))
+    shapes = add_grains(scene, species, cfg.get("fraction_b", 0.0), D_EQ, x, rng)
     sim = Simulation(scene, dt=cfg["dt"], backend=backend, nets=scenario_nets(cfg, backend, nets),
                      **{**simulation_options(cfg), **kw})
     presize(sim)
-    return sim, [shape]
+    return sim, shapes
 
 
 def cell(wall_x: np.ndarray) -> np.ndarray:
@@ -129,7 +128,8 @@ def _keep_specimen(sim, out: Path) -> None:
 
 
 def run(backend: str = "neural", preset: str = "quick", out: str | Path = "out/triaxial",
-        nets=None, seed: int = 0, density: str = "dense", log=print, **overrides) -> dict:
+        nets=None, seed: int = 0, density: str = "dense", log=print, progress: bool = False,
+        **overrides) -> dict:
     """Prepare, compact isotropically, shear; writes the outputs, returns the metrics."""
     if density not in DENSITY:
         raise ValueError(f"unknown density {density!r}: use {sorted(DENSITY)}")
@@ -138,7 +138,7 @@ def run(backend: str = "neural", preset: str = "quick", out: str | Path = "out/t
     with jax.enable_x64(True):
         sim, shapes = build(cfg, backend, nets)
         rec = _Triaxial(sim, shapes, out, cfg, cfg["every"], cfg["vtk_every"], log=log,
-                        extendable=("strain",))
+                        extendable=("strain",), progress=progress)
         if cfg["specimen"] and not rec.resumed:
             _start_from(sim, Path(cfg["specimen"]), cfg)
         compaction = cfg["relax"] if cfg["specimen"] else cfg["isotropic"]
@@ -263,4 +263,4 @@ register(Scenario(
              "q_over_p_final": "stress ratio over the last tenth of the shear",
              "volumetric_strain_final": "ln(V0 / V) at the end (negative: dilated)",
              "cundall": "steps x grains / wall second"},
-    options=("nets", "seed", "density", "tol", "workers")))
+    options=("nets", "seed", "density", "tol", "workers", "shape", "progress")))

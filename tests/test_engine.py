@@ -408,7 +408,7 @@ def test_neural_backend_names_a_missing_pair_kind():
     sc = Scene()
     sc.add_particles(sand(400), D, [[0, 0, 0]])
     sc.add_particles(sand(400), 2 * D, [[3 * D, 0, 0]])
-    with pytest.raises(ValueError, match="--shape-b sand --scale-b 2 --kind pp"):
+    with pytest.raises(ValueError, match="`jaxdem nets build sand --scale-b 2 --out DIR`"):
         Simulation(sc, dt=1e-5)
 
 

@@ -108,6 +108,11 @@ def test_bad_names_and_duplicates_are_refused_with_the_known_names():
         build_parser().parse_args(["run", "nope", "--out", "x"])
 
 
+def test_the_cli_refuses_a_grain_option_the_scenario_does_not_take(tmp_path, capsys):
+    assert main(["run", "drop", "--shape", "bolt", "--out", str(tmp_path)]) == 2
+    assert "--shape is for packing, column_collapse, triaxial, not drop" in capsys.readouterr().err
+
+
 def test_the_cli_refuses_a_backend_the_scenario_does_not_take(tmp_path, capsys):
     assert main(["run", "packing", "--backend", "both", "--out", str(tmp_path)]) == 2
     assert "--backend both is for vertex_sweep; packing takes neural or exact" in capsys.readouterr().err
@@ -116,13 +121,19 @@ def test_the_cli_refuses_a_backend_the_scenario_does_not_take(tmp_path, capsys):
 @pytest.mark.parametrize("name, argv, call", [
     ("drop", ["--n", "2", "--steps", "100"], (("neural", "quick"), {"seed": 0, "steps": 100, "n": 2})),
     ("packing", ["--backend", "exact", "--tol", "0.05", "--set", "mu=0.5"],
-     (("exact", "quick"), {"nets": None, "seed": 0, "tol": 0.05, "workers": None, "mu": 0.5})),
+     (("exact", "quick"), {"nets": None, "seed": 0, "tol": 0.05, "workers": None, "mu": 0.5,
+                           "progress": True})),
+    ("packing", ["--shape", "g.stl", "--nets", "A", "B", "AB", "--shape-b", "bolt",
+                 "--fraction-b", "0.2", "--scale-b", "2", "--no-progress"],
+     (("neural", "quick"), {"nets": ["A", "B", "AB"], "seed": 0, "tol": None, "workers": None,
+                            "shape": "g.stl", "shape_b": "bolt", "fraction_b": 0.2,
+                            "scale_b": 2.0, "progress": False})),
     ("column_collapse", ["--nets", "sand", "--seed", "3", "--set", "packing=DIR"],
      (("neural", "quick"), {"nets": "sand", "seed": 3, "tol": None, "workers": None,
-                            "packing": "DIR"})),
+                            "packing": "DIR", "progress": True})),
     ("triaxial", ["--preset", "paper", "--density", "loose", "--dt", "2e-5", "--workers", "1"],
      (("neural", "paper"), {"nets": None, "seed": 0, "density": "loose", "tol": None,
-                            "workers": 1, "dt": 2e-5})),
+                            "workers": 1, "dt": 2e-5, "progress": True})),
     ("vertex_sweep", ["--backend", "both", "--set", "repeats=1"], (("both", "quick"), {"repeats": 1})),
 ])
 def test_the_cli_gives_each_scenario_its_own_options(name, argv, call, monkeypatch, tmp_path):

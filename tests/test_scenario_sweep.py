@@ -10,7 +10,9 @@ pytestmark = [pytest.mark.timeout(1800), pytest.mark.slow]
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory, quick_run):
     root = tmp_path_factory.mktemp("sweep")
-    return {"vertex_sweep": quick_run("vertex_sweep", root / "vertex_sweep", "--backend", "both")}
+    # two timings per figure (the preset's five make it a benchmark; the test checks the sweep)
+    return {"vertex_sweep": quick_run("vertex_sweep", root / "vertex_sweep", "--backend", "both",
+                                      "--set", "repeats=2")}
 
 
 def test_vertex_sweep_reports_cundall_numbers_for_both_backends(runs):
@@ -24,7 +26,7 @@ def test_vertex_sweep_reports_cundall_numbers_for_both_backends(runs):
         (b, v) for v in (200, 1000) for b in ("neural", "exact")]
     for r in m["rows"]:
         assert r["n"] == 60 and r["steps"] == steps[r["backend"]] and r["threads"] == 1
-        assert r["repeats"] == 5 and len(r["seconds_all"]) == 5
+        assert r["repeats"] == 2 and len(r["seconds_all"]) == 2
         assert np.isfinite(r["cundall"]) and r["cundall"] > 0 and r["seconds"] > 0
         assert r["cundall"] == pytest.approx(r["steps"] * r["n"] / r["seconds"])
         assert np.isfinite(r["contacts_per_particle"]) and r["contacts_per_particle"] > 0

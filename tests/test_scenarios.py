@@ -19,20 +19,20 @@ pytestmark = [pytest.mark.timeout(1800), pytest.mark.slow]
 
 # the packing is made in the column's box (the collapse preset's n, box and packing time), so
 # that the collapse starts from it (`--set packing=DIR`) instead of packing its column again
-COLUMN = ["--set", "n=250", "--set", "side=0.04", "--set", "width=0.1", "--set", "duration=0.6"]
+COLUMN = ["--set", "n=150", "--set", "side=0.04", "--set", "width=0.06", "--set", "duration=0.65"]
 
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory, quick_run):
     root = tmp_path_factory.mktemp("scenarios")
     return {"packing": quick_run("packing", root / "packing", *COLUMN),
-            "column_collapse": quick_run("column_collapse", root / "column_collapse",
+            "column_collapse": quick_run("column_collapse", root / "column_collapse", *COLUMN,
                                          "--set", f"packing={root / 'packing'}")}
 
 
 def test_packing_settles_to_a_sensible_porosity(runs):
     d, m = runs["packing"]
-    # interior: no wall effect; the whole box (4 by 10 d_eq, 5-6 grains deep) is looser
+    # interior: no wall effect; the whole box (4 by 6 d_eq, 6-7 grains deep) is looser
     assert 0.35 <= m["porosity_interior"] <= 0.50 and m["porosity_interior"] < m["porosity"] < 0.55
     assert m["speed_mean_final"] < 0.02 and m["unbalanced_final"] < 0.2
     assert m["contacts_per_particle"] > 3
@@ -78,7 +78,7 @@ def test_column_collapse_gives_a_repose_angle(runs):
     _, m = runs["column_collapse"]
     assert 15.0 <= m["repose_angle_deg"] <= 35.0
     assert m["run_out"] > 0.5 * m["side"] and m["height"] < 0.8 * m["height_initial"]
-    # the column before the gate opens, over its 0.04 x 0.1 m box (a range check; the box's
+    # the column before the gate opens, over its 0.04 x 0.06 m box (a range check; the box's
     # shape is tested in test_analysis)
     assert 0.35 <= m["porosity_initial"] <= 0.55
 
@@ -95,14 +95,14 @@ def test_a_finished_run_extends_its_last_stage(runs, capsys):
     d, m = runs["packing"]  # last: the run is longer afterwards
     kept = _pvd_times(d)
     shutil.rmtree(d / "vtk")  # as in a clone, where frames are not kept: the index lists its own
-    assert main(["run", "packing", "--preset", "quick", *COLUMN, "--set", "duration=0.62",
+    assert main(["run", "packing", "--preset", "quick", *COLUMN, "--set", "duration=0.67",
                  "--out", str(d)]) == 0
     longer = json.loads((d / "metrics.json").read_text())
-    assert longer["steps"] == m["steps"] + 1000 and longer["duration"] == 0.62
+    assert longer["steps"] == m["steps"] + 1000 and longer["duration"] == 0.67
     times = _pvd_times(d)  # the extension's frames, one per time
-    assert times[-1] == pytest.approx(0.62) and np.all(np.diff(times) > 0) and times[0] > kept[-1]
+    assert times[-1] == pytest.approx(0.67) and np.all(np.diff(times) > 0) and times[0] > kept[-1]
     t = np.load(d / "series.npz")["t"]
-    assert t[-1] == pytest.approx(0.62) and np.all(np.diff(t) > 0)
+    assert t[-1] == pytest.approx(0.67) and np.all(np.diff(t) > 0)
     assert main(["run", "packing", "--preset", "quick", *COLUMN, "--set", "side=0.07",
                  "--out", str(d)]) == 2
     assert "may grow" in capsys.readouterr().err

@@ -3,7 +3,8 @@
 
     nohup python training/pretrained.py sand > out/pretrained/sand.log 2>&1 &
 
-Steps (each a `jaxdem` command; finished steps are skipped on a rerun, and the commands resume):
+Run from the repository root. The steps are those of `jaxdem nets build SHAPE` (jaxdem.nets.build,
+its full recipe; finished steps are skipped on a rerun, and the commands resume):
   1. paper-sampler training data: pp 1,000,000 (seed 1), pb 500,000 (seed 1)
   2. fresh-seed test data: pp 100,000, pb 50,000 (seed 1001, never used in training)
   3. guide nets: a first pp model trained on the paper data
@@ -20,11 +21,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
-import subprocess
-import sys
-import time
+from dataclasses import replace
 from pathlib import Path
+
+from jaxdem.nets.build import FULL, Runner, Step, plan
 
 ROOT = Path(__file__).resolve().parents[1]
 SHAPES = {
@@ -32,11 +34,6 @@ SHAPES = {
     "sand": ["--shape", "sand", "--n-vertices", "400", "--shape-seed", "0"],
     "bolt": ["--shape", "bolt", "--n-vertices", "1000"],
 }
-SIZES = {"pp": 1_000_000, "pb": 500_000, "pp_test": 100_000, "pb_test": 50_000, "guided": 300_000}
-TRAIN = {"pp": ["--epochs", "40", "--batch-size", "512", "--lr", "2e-3", "--patience", "10",
-                "--cls-width", "128", "--reg-width", "128", "--huber-delta", "0.1"],
-         "pb": ["--epochs", "40", "--batch-size", "512", "--lr", "2e-3", "--patience", "10",
-                "--cls-width", "64", "--reg-width", "128", "--huber-delta", "0.1"]}
 # Smaller nets on the same data: the fast end of the speed/accuracy trade (benchmarks/nets_tradeoff.py)
 VARIANTS = {"sand-fast": ("sand", {
     "pp": ["--epochs", "40", "--batch-size", "512", "--lr", "3e-3", "--patience", "10",
@@ -68,8 +65,6 @@ PATCHED = {
         "--reg-width", "64", "--reg-depth", "3", "--huber-delta", "0.1",
         "--relative-floor", "0.003", "--patch", "7", "--patch-steps", "1"])}
 SHALLOW = {"pp_shallow_s3": (3, 300_000), "pp_shallow_t1002": (1002, 50_000)}
-GUIDE = ["--epochs", "12", "--batch-size", "512", "--lr", "2e-3", "--cls-width", "128",
-         "--reg-width", "64"]
 
 
 def data_dir(name: str, part: str) -> Path:
@@ -77,67 +72,31 @@ def data_dir(name: str, part: str) -> Path:
     return ROOT / "data" / f"{name}{nv}_{part}"
 
 
-class Recipe:
-    """Runs steps once each, recording command lines and wall times in steps.json."""
-
-    def __init__(self, name: str):
-        self.name, self.work = name, ROOT / "out" / "pretrained" / name
-        self.work.mkdir(parents=True, exist_ok=True)
-        self.log_path = self.work / "steps.json"
-        self.steps = json.loads(self.log_path.read_text()) if self.log_path.exists() else {}
-
-    def run(self, step: str, args: list[str], capture: bool = False) -> str:
-        if step in self.steps and not capture:
-            print(f"[{self.name}] {step}: done before ({self.steps[step]['seconds']:.0f} s)", flush=True)
-            return ""
-        cmd = ["jaxdem", *args]
-        print(f"[{self.name}] {step}: {' '.join(cmd)}", flush=True)
-        t = time.perf_counter()
-        exe = [str(Path(sys.executable).with_name("jaxdem")), *args]
-        res = subprocess.run(exe, check=True, text=True, stdout=subprocess.PIPE if capture else None)
-        self.steps[step] = {"command": " ".join(cmd), "seconds": round(time.perf_counter() - t, 1)}
-        tmp = self.log_path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(self.steps, indent=1))
-        tmp.replace(self.log_path)
-        return res.stdout or ""
+def rel(p: Path) -> Path:
+    return p.relative_to(ROOT)
 
 
-def rel(p: Path) -> str:
-    return str(p.relative_to(ROOT))
+def work_dir(name: str) -> Path:
+    return Path("out") / "pretrained" / name
 
 
 def make(name: str) -> dict:
     """The full recipe of shape `name`, or of a variant (its own nets on the base shape's data
     and guide, which the base recipe makes)."""
-    base, train = VARIANTS.get(name, (name, TRAIN))
-    r, shape = Recipe(name), SHAPES[base]
-    if name != base:
-        if not (ROOT / "out" / "pretrained" / base / "guide").exists():
-            make(base)
-        r_base = Recipe(base)
-        r.steps.update({k: v for k, v in r_base.steps.items() if k.startswith(("data_", "guide"))})
-    name_data = base
-    for part, kind, seed in (("pp_s1", "pp", 1), ("pb_s1", "pb", 1),
-                             ("pp_t1001", "pp", 1001), ("pb_t1001", "pb", 1001)):
-        n = SIZES[kind if part.endswith("s1") else f"{kind}_test"]
-        r.run(f"data_{part}", ["dataset", *shape, "--kind", kind, "--samples", str(n), "--seed",
-                               str(seed), "--out", rel(data_dir(name_data, part)), "--workers", "2", "--quiet"])
-    guide = ROOT / "out" / "pretrained" / base / "guide"
-    r.run("guide", ["train", "--data", rel(data_dir(name_data, "pp_s1")), "--kind", "pp", "--out",
-                    rel(guide), *GUIDE, "--quiet"])
-    r.run("data_pp_guided", ["dataset", *shape, "--kind", "pp", "--samples", str(SIZES["guided"]),
-                             "--seed", "2", "--guide", rel(guide), "--out",
-                             rel(data_dir(name_data, "pp_guided_s2")), "--workers", "2", "--quiet"])
-    nets = r.work / "nets"
-    r.run("train_pp", ["train", "--data", rel(data_dir(name_data, "pp_s1")),
-                       rel(data_dir(name_data, "pp_guided_s2")), "--kind", "pp", "--out", rel(nets),
-                       *train["pp"], "--quiet"])
-    r.run("train_pb", ["train", "--data", rel(data_dir(name_data, "pb_s1")), "--kind", "pb", "--out",
-                       rel(nets), *train["pb"], "--quiet"])
-    report = json.loads(r.run("evaluate", ["evaluate", "--nets", rel(nets), "--data",
-                                           rel(data_dir(name_data, "pp_t1001")), rel(data_dir(name_data, "pb_t1001")),
-                                           "--plots", rel(r.work / "plots"), "--json"], capture=True))
-    return ship(name, nets, report, r.steps)
+    base, train = VARIANTS.get(name, (name, None))
+    recipe = FULL if train is None else replace(FULL, train={k: tuple(v) for k, v in train.items()})
+    work = work_dir(name)
+    work.mkdir(parents=True, exist_ok=True)
+    if name != base and not (ROOT / work_dir(base) / "guide").exists():
+        make(base)
+    runner = Runner(work / "steps.json", quiet=True)
+    if name != base:  # the base's data and guide
+        made = Runner(work_dir(base) / "steps.json").done
+        runner.done.update({k: v for k, v in made.items() if k.startswith(("data_", "guide"))})
+    steps = plan([*SHAPES[base], "--workers", "2"], recipe, work,
+                 data=lambda part: rel(data_dir(base, part)), guide=work_dir(base) / "guide")
+    report = json.loads(runner.run_all(steps)["evaluate"])
+    return ship(name, work / "nets", report, runner.done)
 
 
 def start_nets(start: str, walls: str, out: Path) -> None:
@@ -154,29 +113,33 @@ def make_patched(name: str) -> dict:
     """A patch variant: the shipped nets it starts from, copied, with a new pp regressor."""
     start, walls, train = PATCHED[name]
     base = VARIANTS.get(start, (start,))[0]
-    r, shape = Recipe(name), SHAPES[base]
-    for part, kind, seed, n, extra in (("pp_s1", "pp", 1, SIZES["pp"], []),
-                                       ("pp_t1001", "pp", 1001, SIZES["pp_test"], []),
-                                       ("pb_t1001", "pb", 1001, SIZES["pb_test"], []),
-                                       *((p, "pp", sd, k, ["--sampler", "shallow"])
-                                         for p, (sd, k) in SHALLOW.items())):
-        r.run(f"data_{part}", ["dataset", *shape, "--kind", kind, "--samples", str(n), "--seed",
-                               str(seed), *extra, "--out", rel(data_dir(base, part)),
-                               "--workers", "2", "--quiet"])
-    nets = r.work / "nets"
+    work, shape = work_dir(name), [*SHAPES[base], "--workers", "2"]
+    work.mkdir(parents=True, exist_ok=True)
+    data = lambda part: str(rel(data_dir(base, part)))  # noqa: E731
+    sets = (("pp_s1", "pp", 1, FULL.samples["pp"], ()),
+            ("pp_t1001", "pp", 1001, FULL.samples["pp_test"], ()),
+            ("pb_t1001", "pb", 1001, FULL.samples["pb_test"], ()),
+            *((p, "pp", sd, k, ("--sampler", "shallow")) for p, (sd, k) in SHALLOW.items()))
+    steps = [Step(f"data_{part}", f"{kind} dataset {part}",
+                  ("dataset", *shape, "--kind", kind, "--samples", str(n), "--seed", str(seed),
+                   *extra, "--out", data(part)), n / 2500) for part, kind, seed, n, extra in sets]
+    nets = work / "nets"
+    runner = Runner(work / "steps.json", quiet=True)
+    runner.run_all(steps)
     if not (nets / "meta.json").exists():  # the pp classifier is kept
         start_nets(start, walls, nets)
-    r.run("train_pp", ["train", "--data", rel(data_dir(base, "pp_s1")),
-                       rel(data_dir(base, "pp_shallow_s3")), "--kind", "pp", "--out", rel(nets),
-                       *train, "--keep-classifier", "--quiet"])
-    report = json.loads(r.run("evaluate", ["evaluate", "--nets", rel(nets), "--data",
-                                           rel(data_dir(base, "pp_t1001")), rel(data_dir(base, "pb_t1001")),
-                                           "--plots", rel(r.work / "plots"), "--json"], capture=True))
-    shallow = json.loads(r.run("evaluate_shallow", ["evaluate", "--nets", rel(nets), "--data",
-                                                    rel(data_dir(base, "pp_shallow_t1002")), "--json"],
-                               capture=True))
-    report["pp_shallow"] = shallow["pp"]
-    return ship(name, nets, report, r.steps)
+    report = runner.run_all([
+        Step("train_pp", "pp patch regressor", ("train", "--data", data("pp_s1"),
+             data("pp_shallow_s3"), "--kind", "pp", "--out", str(nets), *train,
+             "--keep-classifier"), 600),
+        Step("evaluate", "evaluation", ("evaluate", "--nets", str(nets), "--data", data("pp_t1001"),
+             data("pb_t1001"), "--plots", str(work / "plots"), "--json"), 20, capture=True),
+        Step("evaluate_shallow", "evaluation on shallow contacts",
+             ("evaluate", "--nets", str(nets), "--data", data("pp_shallow_t1002"), "--json"), 20,
+             capture=True)])
+    metrics = json.loads(report["evaluate"])
+    metrics["pp_shallow"] = json.loads(report["evaluate_shallow"])["pp"]
+    return ship(name, nets, metrics, runner.done)
 
 
 def ship(name: str, nets: Path, report: dict, steps: dict) -> dict:
@@ -189,7 +152,9 @@ def ship(name: str, nets: Path, report: dict, steps: dict) -> dict:
     for kind in report:
         report[kind].pop("plot", None)
     meta["test_metrics"] = report
-    meta["recipe"] = {"script": f"python training/pretrained.py {name}", "steps": steps}
+    meta["recipe"] = {"script": f"python training/pretrained.py {name}",
+                      "steps": {k: {"command": v["command"], "seconds": v["seconds"]}
+                                for k, v in steps.items()}}
     (tmp / "meta.json").write_text(json.dumps(meta, indent=1, sort_keys=True))
     shutil.rmtree(dest, ignore_errors=True)
     tmp.rename(dest)
@@ -200,6 +165,7 @@ def ship(name: str, nets: Path, report: dict, steps: dict) -> dict:
 
 
 def main() -> None:
+    os.chdir(ROOT)  # the steps' paths are relative to the repository root
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("shapes", nargs="+", choices=sorted(SHAPES) + sorted(VARIANTS) + sorted(PATCHED))
     for name in ap.parse_args().shapes:

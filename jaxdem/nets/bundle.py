@@ -230,9 +230,12 @@ def pretrained(name: str) -> ContactNets:
 
 
 def load_nets(spec: str | Path) -> ContactNets:
-    """A nets directory, or the name of shipped nets."""
+    """A nets directory (or a `jaxdem nets build` directory, whose nets/ it loads), or the name
+    of shipped nets."""
     if Path(spec).is_dir():
-        return ContactNets.load(spec)
+        built = Path(spec) / "nets"
+        return ContactNets.load(built if (built / "meta.json").exists()
+                                and not (Path(spec) / "meta.json").exists() else spec)
     if str(spec) in available_pretrained():
         return pretrained(str(spec))
     raise ValueError(f"{spec} is neither a nets directory nor shipped nets "

@@ -26,8 +26,10 @@ def pair_nets(a: tuple, b: tuple, nets):
         return pretrained(hit[0]), hit[1]
     raise ValueError(
         f"no pair nets for {sa.name} (d_eq {da:g}) against {sb.name} (d_eq {db:g}): make them with "
-        f"`jaxdem dataset --shape {sa.name} --shape-b {sb.name} --scale-b {db / da:g} --kind pp ...` "
-        "and `jaxdem train`, pass them as nets=[...], or use backend='exact'")
+        f"`jaxdem nets build {sa.params.get('file', sa.name)}"
+        f"{'' if sb.same_mesh(sa) else ' --shape-b ' + sb.params.get('file', sb.name)} --scale-b "
+        f"{db / da:g} --out DIR`, pass them with each "
+        "species' own nets (nets=[...], `--nets A B PAIR`), or use backend='exact'")
 
 
 def shape_nets(shape: Shape, nets):
@@ -46,6 +48,7 @@ def shape_nets(shape: Shape, nets):
         own[0].check_shape(shape)  # names both hashes
     name = pretrained_for(shape)
     if name is None:
-        raise ValueError(f"no nets for shape {shape.name} ({shape.hash}): pass nets= "
-                         "(train them with `jaxdem train`)")
+        source = shape.params.get("file", shape.name)
+        raise ValueError(f"no nets for shape {shape.name} ({shape.hash}): make them with `jaxdem "
+                         f"nets build {source} --out DIR` and pass nets=DIR (`--nets DIR`)")
     return pretrained(name)
