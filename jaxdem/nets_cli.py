@@ -16,8 +16,9 @@ def add_parser(sub: "argparse._SubParsersAction", positive) -> None:
                                  "file (any scale and pose: it is centred, aligned and scaled)")
     b.add_argument("--out", required=True, help="build directory; its nets/ is what --nets takes")
     b.add_argument("--quick", action="store_true",
-                   help="a fifth of the data and fewer epochs: minutes on 2 cores "
-                        "(default: the shipped nets' recipe, about 35 minutes)")
+                   help="a fifth of the data and fewer epochs: about 4 minutes on 2 cores, sand "
+                        "pp accuracy 99.1 %%, MAE 1.2e-2 (docs/BENCHMARKS.md; default: the "
+                        "shipped nets' recipe, about 35 minutes)")
     b.add_argument("--samples", type=positive("--samples"), default=None,
                    help="paper-sampler pp poses (the other sets in proportion; default: the "
                         "recipe's, 1,000,000 or 200,000 with --quick)")

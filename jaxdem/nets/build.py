@@ -58,7 +58,7 @@ FULL = Recipe("full", {"pp": 1_000_000, "pb": 500_000, "pp_test": 100_000, "pb_t
                "--reg-width", "64"),
               {"pp": ("--epochs", "40", *_TRAIN, "--cls-width", "128", "--reg-width", "128"),
                "pb": ("--epochs", "40", *_TRAIN, "--cls-width", "64", "--reg-width", "128")})
-# Minutes on 2 cores: a fifth of the data, fewer epochs (docs/BENCHMARKS.md has its accuracy).
+# About 4 minutes on 2 cores: a fifth of the data, fewer epochs (docs/BENCHMARKS.md, its accuracy).
 QUICK = Recipe("quick", {"pp": 200_000, "pb": 60_000, "pp_test": 20_000, "pb_test": 10_000,
                          "guided": 40_000},
                ("--epochs", "4", "--batch-size", "512", "--lr", "3e-3", "--cls-width", "64",
