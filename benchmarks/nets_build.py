@@ -29,7 +29,7 @@ def render(report: dict, shape: str, command: str) -> str:
     total = sum(s["seconds"] for s in steps.values())
     shipped = pretrained(shape).meta.get("test_metrics", {}) if shape in PAPER_FIG14 else {}
     lines = heading(MARK_BEGIN, "## Nets for a new shape: `jaxdem nets build --quick`", command) + [
-        f"`jaxdem nets build {shape} --quick` from nothing: {', '.join(f'{k} {v:,}' for k, v in report['samples'].items())} "
+        f"`jaxdem nets build {shape} --quick` from an empty folder (compiled programs may come from the cache of earlier runs): {', '.join(f'{k} {v:,}' for k, v in report['samples'].items())} "
         f"poses, the build's own test sets (seed 1001). Wall time **{total / 60:.1f} minutes** "
         "(target ≤ 10 minutes on 2 cores).", "",
         "| kind | quick: accuracy % | quick: mean MAE | shipped (full recipe) | paper Fig. 14 |",
