@@ -9,8 +9,9 @@ STAMP  := $(VENV)/.installed
 # `make test` runs the whole suite on two pytest-xdist workers, one per core, a test file at a time
 # (module fixtures are built once); the longest files are named first so that they start first.
 FIRST := tests/test_scenarios.py tests/test_scenario_sweep.py tests/test_scenario_triaxial.py \
-         tests/test_notebooks.py tests/test_engine.py tests/test_gradients.py tests/test_potential.py \
-         tests/test_incremental.py tests/test_stability.py tests/test_nets.py
+         tests/test_notebooks.py tests/test_engine.py tests/test_gradients.py tests/test_build.py \
+         tests/test_devices.py tests/test_readme.py tests/test_potential.py tests/test_incremental.py \
+         tests/test_stability.py tests/test_nets.py
 TESTS := $(FIRST) $(filter-out $(FIRST),$(sort $(wildcard tests/test_*.py)))
 
 $(STAMP): pyproject.toml
