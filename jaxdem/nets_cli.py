@@ -35,6 +35,7 @@ def add_parser(sub: "argparse._SubParsersAction", positive) -> None:
 
 
 def cmd_nets(args: argparse.Namespace) -> int:
+    import json
     import sys
     from pathlib import Path
 
@@ -63,7 +64,7 @@ def cmd_nets(args: argparse.Namespace) -> int:
     out = Path(args.out)
     print(f"nets -> {out / 'nets'}: " + "; ".join(
         f"{k} accuracy {m['accuracy']:.2f} %, mean MAE {m['mae_mean']:.2e}" for k, m in metrics.items()))
+    use = json.loads((out / "report.json").read_text())["shape"]["use"]
     nv = "" if args.n_vertices == 400 else f" --n-vertices {args.n_vertices}"
-    print(f"report: {out / 'report.md'}; run with `jaxdem run packing --shape {args.shape}{nv} "
-          f"--nets {out}`")
+    print(f"report: {out / 'report.md'}; run with `{use}{nv}`")
     return 0

@@ -193,17 +193,29 @@ def report(metrics: dict, recipe: Recipe, steps: dict, shape: dict, out: Path) -
                            for s in ("sphere", "sand", "bolt"))
         rows.append(f"| {kind} | {m['accuracy']:.2f} | {m['mae_mean']:.2e} | {paper} |")
     total = sum(s["seconds"] for s in steps.values())
-    lines = [f"# Nets for {shape['name']}", "",
+    lines = [f"# {'Pair nets' if shape['pair'] else 'Nets'} for {shape['name']}{shape['pair']}", "",
              f"Shape: {shape['name']} ({shape['n_vertices']} vertices, hash {shape['hash']}). "
              f"Recipe `{recipe.name}`: {', '.join(f'{k} {v:,}' for k, v in recipe.samples.items())} "
              f"poses. Built in {_clock(total)}.", "",
              "Accuracy over all test poses, mean MAE over true contacts (unit-size frame), on "
              "fresh-seed test data no step trained on, beside the paper's Fig. 14:", "", *rows, "",
              *(f"![{k}](plots/{k}.png)" for k in metrics), "",
-             f"Use: `jaxdem run packing --shape {shape['source']} --nets {out}` (with this "
-             "build's --n-vertices).", "", "Steps:", "",
+             f"Use: `{shape['use']}` (with this build's --n-vertices).", "", "Steps:", "",
              *(f"- `{s['command']}` ({_clock(s['seconds'])})" for s in steps.values()), ""]
     return "\n".join(lines)
+
+
+def usage(shape_args: list[str], out: Path, pair: bool) -> str:
+    """The `jaxdem run` command that uses the build's nets: its grain, or for pair nets a
+    mixture of the two species with each one's own nets beside the pair's."""
+    arg = lambda flag: shape_args[shape_args.index(flag) + 1] if flag in shape_args else None  # noqa: E731
+    run = f"jaxdem run packing --shape {arg('--shape')}"
+    if not pair:
+        return f"{run} --nets {out}"
+    b = "" if arg("--shape-b") is None else f" --shape-b {arg('--shape-b')}"
+    scale = "" if arg("--scale-b") is None else f" --scale-b {arg('--scale-b')}"
+    own = "NETS_A" if b == "" else "NETS_A NETS_B"
+    return f"{run}{b}{scale} --fraction-b 0.3 --nets {own} {out}"
 
 
 def build(shape_args: list[str], out: str | Path, recipe: Recipe = FULL, pair: bool = False,
@@ -219,9 +231,12 @@ def build(shape_args: list[str], out: str | Path, recipe: Recipe = FULL, pair: b
     metrics = json.loads(captured["evaluate"])
     for m in metrics.values():
         m.pop("plot", None)
-    shape = load_nets(out / "nets").shape
-    info = {"name": shape.name, "source": shape_args[shape_args.index("--shape") + 1],
-            "n_vertices": shape.n_vertices, "hash": shape.hash}
+    nets = load_nets(out / "nets")
+    info = {"name": nets.shape.name, "n_vertices": nets.shape.n_vertices, "hash": nets.shape.hash,
+            "pair": "", "use": usage(shape_args, out, pair)}
+    if pair:
+        b = nets.shape_b.name if nets.shape_b is not None else nets.shape.name
+        info["pair"] = f" against {b} at {nets.scale_b:g} times its size"
     steps = {k: {"command": v["command"], "seconds": v["seconds"]} for k, v in runner.done.items()}
     text = report(metrics, recipe, steps, info, out)
     for name, body in (("report.md", text), ("report.json", json.dumps(
