@@ -34,7 +34,8 @@ def measure(n: int, nets: str, steps: int, threads: int | None) -> dict:
 def render(r: dict, command: str) -> str:
     rows = sorted(r["rows"].values(), key=lambda m: m["n"])
     lines = heading(MARK_BEGIN, "## Cost against the number of grains", command) + [
-        f"Nets `{r['nets']}`, float64, {rows[0]['steps']} steps timed 3 times (median), dense "
+        f"Nets `{r['nets']}`, float64, {rows[0]['threads']} thread(s), {rows[0]['steps']} steps "
+        "timed 3 times (median), dense "
         "packings of 1 cm sand grains at rest, the box side scaled as sqrt(N) "
         "(`jaxdem bench cundall --n N`; beyond 2400 grains the packing is t x t copies of a "
         "simulated one side by side).", "",
@@ -53,7 +54,8 @@ def render(r: dict, command: str) -> str:
         prev = m
     first, last = rows[0], rows[-1]
     lines += ["", f"From {first['n']} to {last['n']} grains the cost per grain-step changes by "
-              f"a factor {first['cundall'] / last['cundall']:.2f}: linear cost has 1.", "",
+              f"a factor {first['cundall'] / last['cundall']:.2f}: linear cost has 1. The peak "
+              "memory includes the process's own build of the packing it times.", "",
               MARK_END]
     return "\n".join(lines) + "\n"
 
