@@ -34,6 +34,22 @@ class _Collapse(Recorder):
         return {"front": float(np.asarray(self.sim.state.x)[:, 0].max())}
 
 
+REST_AFTER = 1.0  # s after the gate opened: the paper's creep window (Fig. 21) starts here
+
+
+def rest_metrics(ser: dict, after: float = REST_AFTER) -> dict:
+    """The creep of the pile from `after` seconds past the gate's opening to the run's end, the
+    paper's Fig. 21 measures: the COV of the mean grain-grain normal force and the mean grain
+    speed over that window (NaN when the run ends before it)."""
+    c = np.asarray(ser["stage"]) == "collapse"
+    t = np.asarray(ser["t"])[c]
+    w = t - t[0] >= after if len(t) else np.zeros(0, bool)
+    if w.sum() < 2:
+        return {"fn_mean_cov_rest": float("nan"), "speed_mean_rest": float("nan")}
+    return {"fn_mean_cov_rest": analysis.cov(np.asarray(ser["fn_mean_pp"])[c][w]),
+            "speed_mean_rest": float(np.mean(np.asarray(ser["speed_mean"])[c][w]))}
+
+
 def surface(rec: Recorder) -> tuple[np.ndarray, np.ndarray]:
     s, m = rec.sim.state, rec.sim.model
     x, q = np.asarray(s.x), np.asarray(s.q)
@@ -107,7 +123,7 @@ def run(backend: str = "neural", preset: str = "quick", out: str | Path = "out/c
                    "porosity_initial": phi0,
                    "height": float(top.max()), "run_out": float(x.max() - cfg["side"]),
                    "aspect_ratio_initial": h0 / cfg["side"],
-                   "speed_max_final": float(ser["speed_max"][-1]),
+                   "speed_max_final": float(ser["speed_max"][-1]), **rest_metrics(ser),
                    **contact_summary(sim.contacts()), **rec.timing()}
         title = f"column collapse, {backend}, {cfg['n']} grains"
         metrics["plots"] = [str(plot_profile(rec, fit, out / "profile.png", title)),
@@ -125,5 +141,6 @@ register(Scenario(
     metrics={"height": "highest grain top at the end (m)",
              "repose_angle_deg": "angle of a line fitted to the free surface",
              "run_out": "front's travel beyond the removed wall (m)",
+             "fn_mean_cov_rest": "COV of the mean contact force from 1 s after the gate opened",
              "cundall": "steps x grains / wall second"},
     options=("nets", "seed", "tol", "workers", "shape", "progress")))

@@ -117,3 +117,18 @@ def test_a_packing_in_a_box_that_is_not_square_is_measured_over_side_by_width(tm
                                              (0, -1, 0), (cfg["side"], 1, surface))
     assert solid > 0
     assert (1 - phi) * cfg["side"] * cfg["width"] * surface == pytest.approx(solid, rel=1e-9)
+
+
+def test_a_collapse_measures_its_creep_from_one_second_after_the_gate_to_the_end():
+    from scenarios.column_collapse import rest_metrics
+
+    t = np.r_[np.linspace(0, 0.9, 10), np.linspace(1.0, 6.0, 51)]  # packing, then the gate at 1 s
+    stage = np.array(["pack"] * 10 + ["collapse"] * 51)
+    fn = np.where(t < 2.0, 5.0, 1.0 + 0.1 * np.cos(t * 40))  # a flowing second, then at rest
+    speed = np.where(t < 2.0, 0.3, 1e-3)
+    m = rest_metrics({"t": t, "stage": stage, "fn_mean_pp": fn, "speed_mean": speed})
+    rest = t >= 2.0 - 1e-9
+    assert m["fn_mean_cov_rest"] == pytest.approx(np.std(fn[rest]) / np.mean(fn[rest]))
+    assert m["speed_mean_rest"] == pytest.approx(1e-3)
+    short = {k: v[:18] for k, v in {"t": t, "stage": stage, "fn_mean_pp": fn, "speed_mean": speed}.items()}
+    assert np.isnan(rest_metrics(short)["fn_mean_cov_rest"])  # ends 0.7 s after the gate
