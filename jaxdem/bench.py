@@ -215,11 +215,12 @@ def float_type(name: str):
 
 
 def fidelity(nets: str = "sand", state: str = "settled", threads: int | None = None,
-             n: int = 2400, d_eq: float = 0.01, side: float = 0.1) -> dict:
+             n: int = 2400, d_eq: float = 0.01, side: float = 0.1,
+             backend: str = "neural") -> dict:
     """`jaxdem bench fidelity`: the nets (as the scenarios run them: exact geometry only for
-    contacts beyond their training range) against exact geometry on every candidate pair and
-    wall row of one dense state (`state_scene`; n, d_eq, side: its packing's), by
-    `jaxdem.nets.fidelity.compare`."""
+    contacts beyond their training range), or another pure-JAX backend ("quadrature"), against
+    exact geometry on every candidate pair and wall row of one dense state (`state_scene`; n,
+    d_eq, side: its packing's), by `jaxdem.nets.fidelity.compare`."""
     import jax
     import numpy as np
 
@@ -229,7 +230,7 @@ def fidelity(nets: str = "sand", state: str = "settled", threads: int | None = N
     with jax.enable_x64(True):
         kw = dict(threads=threads, n=n, d_eq=d_eq, side=side)
         ref = state_scene(state, "exact", **kw)
-        sim = state_scene(state, "neural", nets=nets, **kw)
+        sim = state_scene(state, backend, nets=nets if backend == "neural" else None, **kw)
         m, s = ref.model, ref.state
         x, rb = np.asarray(s.x), np.asarray(m.r_bound)
         cand = {"pp": pair_candidates(x, rb, np.asarray(ref.nbrs.idx), m.n)}
@@ -237,7 +238,8 @@ def fidelity(nets: str = "sand", state: str = "settled", threads: int | None = N
             cand["pb"] = wall_candidates(x, rb, np.asarray(s.walls.x), np.asarray(m.walls.normal),
                                          np.asarray(s.walls.on))
         out = compare(sim.rows, ref.rows, np.asarray(m.d_eq), cand)
-    return {"state": state, "nets": nets, "n": m.n, "t": float(s.t), **out}
+    return {"state": state, "nets": nets if backend == "neural" else backend, "backend": backend,
+            "n": m.n, "t": float(s.t), **out}
 
 
 def tolerance(tols=(0.0, 0.01, 0.02, 0.05, 0.1, 0.2), state: str = "packed",

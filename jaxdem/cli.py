@@ -156,7 +156,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "and normal errors, by overlap depth); shard: one scene's pair work split "
                         "over devices, seconds per step and the difference from one device "
                         "(strong and weak scaling)")
-    b.add_argument("--contact", choices=["regressor", "potential", "exact", "hybrid"],
+    b.add_argument("--contact", choices=["regressor", "potential", "exact", "hybrid", "quadrature"],
                    default="regressor",
                    help="energy: the pp model (default nets sand-fast or sand-potential)")
     b.add_argument("--state", choices=["packed", "settled", "collapse", "triaxial"],
@@ -174,10 +174,12 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--energy-steps", type=int, default=3000,
                    help="tolerance: steps of the undamped 8-grain collision whose energy drift "
                         "each row reports (0: none)")
-    b.add_argument("--backend", choices=["neural", "exact", "hybrid", "sphere"], default=None,
+    b.add_argument("--backend", choices=["neural", "exact", "hybrid", "quadrature", "sphere"],
+                   default=None,
                    help="default neural (tolerance: exact); hybrid: the nets' classifier "
-                        "detects, exact geometry resolves (cundall, tolerance); sphere: "
-                        "gradients only")
+                        "detects, exact geometry resolves (cundall, tolerance); quadrature: "
+                        "ray quadrature of the overlap on the shapes' direction tables "
+                        "(cundall, fidelity); sphere: gradients only")
     b.add_argument("--n", type=_positive("--n"), default=2400)
     b.add_argument("--vertices", type=_positive("--vertices"), default=400)
     b.add_argument("--steps", type=_positive("--steps"), default=None,
@@ -225,8 +227,11 @@ def _add_run_parser(sub: "argparse._SubParsersAction") -> None:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     r.add_argument("scene", choices=[sc.name for sc in known],  # argparse %-formats help
                    help="; ".join(f"{sc.name}: {sc.description}" for sc in known).replace("%", "%%"))
-    r.add_argument("--backend", choices=["neural", "exact", "both"], default="neural",
-                   help=f"both: {both} only (measures the two side by side)")
+    r.add_argument("--backend", choices=["neural", "exact", "quadrature", "both"],
+                   default="neural",
+                   help="quadrature: ray quadrature of the overlaps on the shapes' direction "
+                        f"tables (pure JAX, no nets); both: {both} only (measures the two side "
+                        "by side)")
     r.add_argument("--preset", choices=presets, default="quick",
                    help="paper: the paper's sizes; quick: scaled down, minutes on 2 cores")
     r.add_argument("--density", choices=["dense", "loose"], default="dense", help=taking("density"))

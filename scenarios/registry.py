@@ -16,7 +16,8 @@ class Scenario:
     presets: preset name -> config (every scenario has "quick"); `kw` holds the `jaxdem run`
     options listed in `options` and preset fields to override (n, dt, `--set KEY=VALUE`).
     metrics: the headline metrics (key -> meaning) the command prints after a run.
-    backends: the `--backend` values it takes ("both": neural and exact side by side).
+    backends: the `--backend` values it takes ("both": neural and exact side by side;
+    "quadrature": ray quadrature of the overlaps, pure JAX).
     """
 
     name: str
@@ -25,7 +26,7 @@ class Scenario:
     run: Callable[..., dict]
     metrics: Mapping[str, str] = field(default_factory=dict)
     options: tuple[str, ...] = ("nets", "seed")
-    backends: tuple[str, ...] = ("neural", "exact")
+    backends: tuple[str, ...] = ("neural", "exact", "quadrature")
 
 
 _REGISTRY: dict[str, Scenario] = {}

@@ -28,7 +28,9 @@ Array = jax.Array
 _IDLE = np.array([1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
 
 
-def _fields(pred: dict, x_a: Array, rot_a: Array, d: Array) -> dict[str, Array]:
+def world_fields(pred: dict, x_a: Array, rot_a: Array, d: Array) -> dict[str, Array]:
+    """Fields in A's unit frame (V, A, point, normal) in the world: scaled by d_eq, rotated
+    by A's orientation."""
     return {"volume": pred["volume"] * d ** 3, "area": pred["area"] * d ** 2,
             "point": x_a + jnp.einsum("...ij,...j->...i", rot_a, pred["point"]) * d[..., None],
             "normal": jnp.einsum("...ij,...j->...i", rot_a, pred["normal"])}
@@ -41,7 +43,7 @@ def relative_pose(x_a: Array, q_a: Array, x_b: Array, q_b: Array, d_a: Array) ->
     return rel, quat_mul(quat_conj(q_a), q_b)
 
 
-def _candidate_poses(x_a: Array, q_a: Array, x_b: Array, q_b: Array, d_a: Array, mask: Array,
+def candidate_poses(x_a: Array, q_a: Array, x_b: Array, q_b: Array, d_a: Array, mask: Array,
                      cap: int, dtype) -> tuple[Array, Array, Array]:
     """The masked pairs compacted into `cap` rows: (their slots, live rows, the nets' raw
     inputs: B's pose in A's unit frame, an idle pose on padding rows)."""
@@ -57,7 +59,7 @@ def contact_probability(graphdef, params, x_a: Array, q_a: Array, x_b: Array, q_
     """The classifier's contact probability of each masked pair (P,), zero at the others:
     evaluated on the masked pairs compacted into `cap` rows."""
     net = nnx.merge(graphdef, params)
-    at, live, pose = _candidate_poses(x_a, q_a, x_b, q_b, d_a, mask, cap, net.table_a[...].dtype)
+    at, live, pose = candidate_poses(x_a, q_a, x_b, q_b, d_a, mask, cap, net.table_a[...].dtype)
     p = jnp.exp(net.log_probs(net.features(pose, patch=False))[..., 1]).astype(x_a.dtype)
     return jnp.zeros(mask.shape[0], x_a.dtype).at[jnp.where(live, at, mask.shape[0])].set(
         p, mode="drop")
@@ -71,7 +73,7 @@ def pair_kind(graphdef, params, x_a: Array, q_a: Array, x_b: Array, q_b: Array, 
     spheres overlap); pairs whose verdict max(p, 1 - p) is below `confidence` are kept in the
     buffer too and flagged, for the exact fallback to decide."""
     net = nnx.merge(graphdef, params)
-    at_c, live_c, pose = _candidate_poses(x_a, q_a, x_b, q_b, d_a, mask, caps[0],
+    at_c, live_c, pose = candidate_poses(x_a, q_a, x_b, q_b, d_a, mask, caps[0],
                                           net.table_a[...].dtype)
     feats = net.features(pose, patch=False)
     log_p = net.log_probs(feats)[..., 1]
@@ -81,7 +83,7 @@ def pair_kind(graphdef, params, x_a: Array, q_a: Array, x_b: Array, q_b: Array, 
     pred = net.regress(net.with_patch(pose[at_k], feats[at_k]))
     src = at_c[at_k]
     out = {k: v.astype(x_a.dtype) for k, v in
-           _fields(pred, x_a[src], quat_to_matrix(q_a[src]), d_a[src]).items()}
+           world_fields(pred, x_a[src], quat_to_matrix(q_a[src]), d_a[src]).items()}
     out["flag"] = live_k & (pred["volume"] > 0)
     return out, src, live_k, live_k & unsure[at_k], jnp.sum(mask), jnp.sum(contact)
 
@@ -95,7 +97,7 @@ def plane_rows(graphdef, params, x: Array, q: Array, d: Array, wall_x: Array,
     dist = jnp.sum((x - wall_x) * wall_n, -1) / d
     pred = net.predict(net.features(jnp.concatenate([n_body, dist[..., None]], -1).astype(
         net.table_a[...].dtype)))
-    out = {k: v.astype(x.dtype) for k, v in _fields(pred, x, rot, d).items() if k != "normal"}
+    out = {k: v.astype(x.dtype) for k, v in world_fields(pred, x, rot, d).items() if k != "normal"}
     out["flag"] = (pred["flag"] > 0.5) & (pred["volume"] > 0)
     out["p"] = pred["flag"].astype(x.dtype)  # the classifier's probability (confidence checks)
     return out
@@ -116,7 +118,7 @@ def pair_potential(graphdef, params, x_a: Array, q_a: Array, x_b: Array, q_b: Ar
     f = net.fields(pose.astype(net.table_a[...].dtype))
     f = {k: v.astype(x_a.dtype) for k, v in f.items()}
     rot, d = quat_to_matrix(q_a[at]), d_a[at]
-    out = _fields(f, x_a[at], rot, d)
+    out = world_fields(f, x_a[at], rot, d)
     out["twist"] = jnp.einsum("...ij,...j->...i", rot, f["twist"]) * (d ** 3)[:, None]
     contact = live & (f["s"] > 0)
     out["flag"] = contact

@@ -38,7 +38,7 @@ PATCH_HALF_ANGLE = 25.0  # degrees: the cap covers the contact patches of off-ce
 PATCH_FLOOR = 0.05  # unit frame: radial gaps below -PATCH_FLOOR carry no more information
 PATCH_STEPS = 3  # default fixed-point steps for where a ray enters B (converged to ~1e-6 d_eq;
 # one step leaves an error of the order of the table's, which the nets absorb)
-_OTHER = np.array([[1, 2], [0, 2], [0, 1]])  # the two in-face axes of each major axis
+FACE_AXES = np.array([[1, 2], [0, 2], [0, 1]])  # the two in-face axes of each major axis
 
 
 class MeshGeometry(NamedTuple):
@@ -95,7 +95,7 @@ def cube_directions(n: int = TABLE_N) -> np.ndarray:
     g = np.linspace(-1.0, 1.0, n + 1)
     out = np.zeros((6, n + 1, n + 1, 3))
     for f in range(6):
-        a, (b, c) = f // 2, _OTHER[f // 2]
+        a, (b, c) = f // 2, FACE_AXES[f // 2]
         out[f, :, :, a] = 1.0 if f % 2 == 0 else -1.0
         out[f, :, :, b], out[f, :, :, c] = np.meshgrid(g, g, indexing="ij")
     return out / np.linalg.norm(out, axis=-1, keepdims=True)
@@ -139,7 +139,7 @@ def _bilinear(table: jax.Array, d: jax.Array) -> jax.Array:
     a = jnp.argmax(ad, axis=-1)
     major = jnp.take_along_axis(d, a[..., None], axis=-1)[..., 0]
     face = 2 * a + (major < 0)
-    other = jnp.asarray(_OTHER)[a]  # (..., 2)
+    other = jnp.asarray(FACE_AXES)[a]  # (..., 2)
     uv = jnp.take_along_axis(d, other, axis=-1) / jnp.abs(major)[..., None]
     x = (uv + 1.0) * (0.5 * n)
     i0 = jnp.clip(jnp.floor(x), 0, n - 1).astype(jnp.int32)

@@ -10,6 +10,9 @@ from ..shapes import sand
 from .registry import register_scene
 
 
+CONTACTS = ("regressor", "potential", "exact", "hybrid", "quadrature")
+
+
 def collision_scene(contact: str, side: int = 3, speed: float = 0.2, seed: int = 0,
                     nets: str | None = None, d_eq: float = 0.01, dt: float = 1e-5,
                     tolerance: float = 0.0, workers: int = 2, dtype=None):
@@ -17,22 +20,22 @@ def collision_scene(contact: str, side: int = 3, speed: float = 0.2, seed: int =
     spacing 1.5 d_eq (apart), randomly oriented, thrown at its centre at `speed` (plus 25 % random): the
     grains collide many times, in pairs and several at once, and fly apart. contact: 'regressor'
     (default nets sand-fast), 'potential' (sand-potential), 'exact' (manifold3d; with
-    `tolerance` > 0 evaluated incrementally) or 'hybrid' (the sand nets' classifier detects,
-    exact geometry resolves); `dtype`: the state's float type (float64)."""
+    `tolerance` > 0 evaluated incrementally), 'hybrid' (the sand nets' classifier detects,
+    exact geometry resolves) or 'quadrature' (ray quadrature of the overlap on the shape's
+    direction table); `dtype`: the state's float type (float64)."""
     import jax
     import jax.numpy as jnp
 
     from ..engine import Scene, Simulation
     from ..nets import load_nets
 
-    if contact not in ("regressor", "potential", "exact", "hybrid"):
-        raise ValueError(f"contact must be 'regressor', 'potential', 'exact' or 'hybrid', got "
-                         f"{contact!r}")
+    if contact not in CONTACTS:
+        raise ValueError(f"contact must be one of {', '.join(CONTACTS)}, got {contact!r}")
     if tolerance and contact not in ("exact", "hybrid"):
         raise ValueError("tolerance applies to contact='exact' or 'hybrid' (incremental exact "
                          "geometry)")
     bundle = None
-    if contact not in ("exact", "hybrid"):
+    if contact in ("regressor", "potential"):
         bundle = load_nets(nets or ("sand-potential" if contact == "potential" else "sand-fast"))
         if bundle.contact != contact:
             raise ValueError(f"nets {nets} hold a {bundle.contact} pp model, not a {contact}")
@@ -49,6 +52,8 @@ def collision_scene(contact: str, side: int = 3, speed: float = 0.2, seed: int =
         if contact in ("exact", "hybrid"):
             return Simulation(sc, dt=dt, backend=contact, tolerance=tolerance, workers=workers,
                               nets=nets, dtype=dtype)
+        if contact == "quadrature":
+            return Simulation(sc, dt=dt, backend="quadrature", dtype=dtype)
         return Simulation(sc, dt=dt, backend="neural", nets=bundle, fallback=None, dtype=dtype)
 
 

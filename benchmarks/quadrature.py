@@ -1,0 +1,110 @@
+#!/usr/bin/env python
+"""Ray quadrature against manifold3d and the nets: `jaxdem bench fidelity --backend quadrature`
+on each dense state, `jaxdem bench cundall` of the quadrature beside the nets' tiers in the same
+run, and `jaxdem bench energy --contact quadrature` beside the regressor; each in a fresh
+process, results kept in --json as they come (an interrupted run resumes); writes the marked
+section of docs/BENCHMARKS.md.
+
+    python benchmarks/quadrature.py --json out/quadrature.json --out docs/BENCHMARKS.md \
+        [--states packed settled collapse triaxial] [--nets sand-fast sand sand-patch]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import subprocess
+import sys
+
+from common import (add_results_args, band_table, fmt, heading, load_results, save_json,
+                    write_results)
+
+MARK_BEGIN, MARK_END = "<!-- quadrature:start -->", "<!-- quadrature:end -->"
+
+
+def bench(*args: str) -> dict:
+    cmd = ["-m", "jaxdem.cli", "bench", *args, "--json"]
+    out = subprocess.run([sys.executable, *cmd], capture_output=True, text=True)
+    if out.returncode:
+        raise RuntimeError(f"{shlex.join(cmd)} failed:\n{out.stderr[-3000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def jobs(states: list[str], nets: list[str], threads: int, steps: int, repeats: int) -> dict:
+    """key -> bench arguments, in the order they run."""
+    t = ["--threads", str(threads)]
+    out = {f"fidelity/{s}": ["fidelity", "--backend", "quadrature", "--state", s, *t]
+           for s in states}
+    timing = ["--steps", str(steps), "--repeats", str(repeats), *t]
+    out["cundall/quadrature"] = ["cundall", "--backend", "quadrature", *timing]
+    out.update({f"cundall/{n}": ["cundall", "--nets", n, *timing] for n in nets})
+    for contact in ("quadrature", "regressor", "potential"):
+        out[f"energy/{contact}"] = ["energy", "--contact", contact, "--side", "2", "--steps", "6000"]
+    return out
+
+
+def render(results: dict, command: str) -> str:
+    fid = {k.split("/")[1]: v for k, v in results.items() if k.startswith("fidelity/")}
+    cun = {k.split("/")[1]: v for k, v in results.items() if k.startswith("cundall/")}
+    ene = {k.split("/")[1]: v for k, v in results.items() if k.startswith("energy/")}
+    lines = heading(MARK_BEGIN, "## Ray quadrature: the overlap integrated on the direction "
+                                "tables, against exact geometry", command) + [
+        "`Simulation(backend=\"quadrature\")` (`jaxdem/contact/quadrature.py`): the overlap "
+        "volume integrated along rays from the object grain's centroid, where each ray leaves "
+        "A (its table) and enters B (Newton's method on B's table), over a coarse grid that "
+        "finds the lens and a fine grid over it; S and G are the volume's exact derivatives, "
+        "so force and moment are the gradient of 1/2 k_n V^2; walls by mesh clipping. No "
+        "training. Audited as the nets are (the section above): every candidate pair and "
+        "wall row of each state against manifold3d.", "",
+        "| state | candidates | flag error | volume error | force error | grain pairs / walls "
+        "force error | normal error (deg) |", "|---|---|---|---|---|---|---|"]
+    for s, r in fid.items():
+        walls = fmt(r["pb"]["force_error"]) if "pb" in r else "–"
+        lines.append(f"| {s} | {r['candidates']} | {r['flag_error']:.4f} | "
+                     f"{fmt(r['volume_error'])} | **{fmt(r['force_error'])}** | "
+                     f"{fmt(r['pp']['force_error'])} / {walls} | {fmt(r['normal_error_deg'], 2)} |")
+    lines += ["", "By overlap depth (units of d_eq):", ""]
+    lines += band_table(fid, ("backend", "state"), lambda r: f"quadrature | {r['state']}")
+    if cun:
+        base = cun.get("sand-fast", {}).get("cundall")
+        lines += ["", "Speed on the cached 2400-grain packing (`jaxdem bench cundall`, median of "
+                      "the repeats, one after another in this run):", "",
+                  "| contact model | Cundall | ratio to sand-fast | contacts per grain |",
+                  "|---|---|---|---|"]
+        for name, r in cun.items():
+            ratio = f"{r['cundall'] / base:.3f}" if base else "–"
+            label = "quadrature" if name == "quadrature" else f"nets {name}"
+            lines.append(f"| {label} | {r['cundall']:.3g} | {ratio} | "
+                         f"{r['contacts_per_particle']:.2f} |")
+    if ene:
+        lines += ["", "Energy in the undamped, frictionless collision of 8 grains (`jaxdem bench "
+                      "energy --side 2 --steps 6000`: the grains meet and part):", "",
+                  "| contact model | energy drift | largest deviation on the way |", "|---|---|---|"]
+        for name, r in ene.items():
+            lines.append(f"| {name} | {r['energy_drift']:.2e} | {r['max_deviation']:.2e} |")
+    lines += ["", MARK_END]
+    return "\n".join(lines) + "\n"
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--states", nargs="+", default=["packed", "settled", "collapse", "triaxial"])
+    ap.add_argument("--nets", nargs="+", default=["sand-fast", "sand", "sand-patch"])
+    ap.add_argument("--steps", type=int, default=20)
+    ap.add_argument("--repeats", type=int, default=3)
+    add_results_args(ap)
+    args = ap.parse_args()
+    results = load_results(args.json)
+    for key, cmd in jobs(args.states, args.nets, args.threads, args.steps, args.repeats).items():
+        if key not in results:
+            results[key] = bench(*cmd)
+            print(key, json.dumps({k: v for k, v in results[key].items()
+                                   if k in ("force_error", "cundall", "energy_drift")}), flush=True)
+            save_json(args.json, results)
+    write_results(args.out, results, render, MARK_BEGIN, MARK_END)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
