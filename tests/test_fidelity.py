@@ -132,6 +132,23 @@ def test_cli_bench_fidelity_on_the_packed_state(capsys):
     assert 0 < m["flag_error"] < 0.2 and 0.01 < m["force_error"] < 2
 
 
+def test_cli_bench_fidelity_audits_the_quadrature_backend(capsys):
+    """`jaxdem bench fidelity --backend quadrature` on the small cached packing: the ray
+    quadrature's normal forces are within 6 % of manifold3d's (the sand-fast nets': 0.88 on
+    the grain pairs, test above), it sees no contact manifold3d does not, and its walls are
+    the exact mesh clipping."""
+    import json
+
+    from jaxdem.cli import main
+
+    assert main(["bench", "fidelity", "--backend", "quadrature", "--state", "packed", "--n", "60",
+                 "--side", "0.04", "--json"]) == 0
+    m = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert m["backend"] == "quadrature" and m["contacts"] > 50
+    assert m["pp"]["force_error"] < 0.06 and m["pp"]["extra"] == 0
+    assert m["pb"]["force_error"] < 1e-9 and m["normal_error_deg"] < 1.0
+
+
 def test_patch_regressor_cuts_the_force_error_at_rest():
     """The shipped fast patch tier against the fast tier it starts from (same classifier) on
     the small cached packing, both against manifold3d: the patch regressor's grain-pair force

@@ -146,14 +146,14 @@ def test_two_mesh_spheres_meet_as_manifold3d_says():
 def test_the_quadrature_law_keeps_the_energy_of_an_undamped_collision():
     """Eight grains thrown together without damping or friction, 6000 steps through the
     engine, until they have parted: the force and moment are the gradient of 1/2 k_n V^2 of
-    the quadrature's V, so the energy comes back to within 3e-3 of the start (measured
-    1.4e-3; the sand-fast regressor drifts 5e-2 in the same scene). What drift is left comes
+    the quadrature's V, so the energy comes back to within 2e-3 of the start (measured
+    5.9e-4; the sand-fast regressor drifts 5e-2 in the same scene). What drift is left comes
     from the fine grid, placed anew from each step's coarse pass."""
     from jaxdem.bench import energy
 
     out = energy("quadrature", side=2, steps=6000)
     assert out["max_contacts"] > 0 and out["contacts_final"] == 0  # they met and parted
-    assert out["energy_drift"] < 3e-3
+    assert out["energy_drift"] < 2e-3
 
 
 def test_the_quadrature_backend_refuses_analytic_spheres():
