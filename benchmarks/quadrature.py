@@ -36,8 +36,11 @@ def jobs(states: list[str], nets: list[str], threads: int, steps: int, repeats: 
     t = ["--threads", str(threads)]
     out = {f"fidelity/{s}": ["fidelity", "--backend", "quadrature", "--state", s, *t]
            for s in states}
+    out.update({f"fidelity_fast/{s}": ["fidelity", "--backend", "quadrature_fast", "--state", s,
+                                       *t] for s in states})
     timing = ["--steps", str(steps), "--repeats", str(repeats), *t]
     out["cundall/quadrature"] = ["cundall", "--backend", "quadrature", *timing]
+    out["cundall/quadrature_fast"] = ["cundall", "--backend", "quadrature_fast", *timing]
     out.update({f"cundall/{n}": ["cundall", "--nets", n, *timing] for n in nets})
     for contact in ("quadrature", "regressor", "potential"):
         out[f"energy/{contact}"] = ["energy", "--contact", contact, "--side", "2", "--steps", "6000"]
@@ -45,7 +48,7 @@ def jobs(states: list[str], nets: list[str], threads: int, steps: int, repeats: 
 
 
 def render(results: dict, command: str) -> str:
-    fid = {k.split("/")[1]: v for k, v in results.items() if k.startswith("fidelity/")}
+    fid = {k: v for k, v in results.items() if k.startswith("fidelity")}
     cun = {k.split("/")[1]: v for k, v in results.items() if k.startswith("cundall/")}
     ene = {k.split("/")[1]: v for k, v in results.items() if k.startswith("energy/")}
     lines = heading(MARK_BEGIN, "## Ray quadrature: the overlap integrated on the direction "
@@ -57,15 +60,16 @@ def render(results: dict, command: str) -> str:
         "so force and moment are the gradient of 1/2 k_n V^2; walls by mesh clipping. No "
         "training. Audited as the nets are (the section above): every candidate pair and "
         "wall row of each state against manifold3d.", "",
-        "| state | candidates | flag error | volume error | force error | grain pairs / walls "
-        "force error | normal error (deg) |", "|---|---|---|---|---|---|---|"]
-    for s, r in fid.items():
+        "`quadrature_fast` is the same on a 12 × 12 fine grid.", "",
+        "| backend | state | candidates | flag error | volume error | force error | grain pairs / "
+        "walls force error | normal error (deg) |", "|---|---|---|---|---|---|---|---|"]
+    for r in fid.values():
         walls = fmt(r["pb"]["force_error"]) if "pb" in r else "–"
-        lines.append(f"| {s} | {r['candidates']} | {r['flag_error']:.4f} | "
+        lines.append(f"| {r['backend']} | {r['state']} | {r['candidates']} | {r['flag_error']:.4f} | "
                      f"{fmt(r['volume_error'])} | **{fmt(r['force_error'])}** | "
                      f"{fmt(r['pp']['force_error'])} / {walls} | {fmt(r['normal_error_deg'], 2)} |")
     lines += ["", "By overlap depth (units of d_eq):", ""]
-    lines += band_table(fid, ("backend", "state"), lambda r: f"quadrature | {r['state']}")
+    lines += band_table(fid, ("backend", "state"), lambda r: f"{r['backend']} | {r['state']}")
     if cun:
         base = cun.get("sand-fast", {}).get("cundall")
         lines += ["", "Speed on the cached 2400-grain packing (`jaxdem bench cundall`, median of "
@@ -74,7 +78,7 @@ def render(results: dict, command: str) -> str:
                   "|---|---|---|---|"]
         for name, r in cun.items():
             ratio = f"{r['cundall'] / base:.3f}" if base else "–"
-            label = "quadrature" if name == "quadrature" else f"nets {name}"
+            label = name if name.startswith("quadrature") else f"nets {name}"
             lines.append(f"| {label} | {r['cundall']:.3g} | {ratio} | "
                          f"{r['contacts_per_particle']:.2f} |")
     if ene:

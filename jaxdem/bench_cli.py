@@ -33,8 +33,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.tol and args.backend not in ("exact", "hybrid"):
         raise ValueError("--tol applies to --backend exact or hybrid (incremental exact geometry)")
     if args.backend == "sphere":
-        raise ValueError("bench cundall measures sand grains: --backend neural, exact, hybrid or "
-                         "quadrature")
+        raise ValueError("bench cundall measures sand grains: --backend neural, exact, hybrid, "
+                         "quadrature or quadrature_fast")
     m = cundall(args.backend, n=args.n, vertices=args.vertices, steps=args.steps or 100,
                 threads=args.threads, nets=args.nets, d_eq=args.d_eq, side=args.side, dt=args.dt,
                 repeats=args.repeats, tolerance=args.tol, state=args.state, dtype=args.dtype)
@@ -105,7 +105,8 @@ def _bench_fidelity(args: argparse.Namespace) -> int:
 
     if args.backend in ("exact", "hybrid"):
         raise ValueError("bench fidelity audits a backend against exact geometry: give "
-                         "--backend neural (the default; name the nets with --nets) or quadrature")
+                         "--backend neural (the default; name the nets with --nets), quadrature or "
+                         "quadrature_fast")
     m = fidelity(nets=args.nets or "sand", state=args.state, threads=args.threads, n=args.n,
                  d_eq=args.d_eq, side=args.side, backend=args.backend or "neural")
     if args.json:

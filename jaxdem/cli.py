@@ -174,12 +174,14 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--energy-steps", type=int, default=3000,
                    help="tolerance: steps of the undamped 8-grain collision whose energy drift "
                         "each row reports (0: none)")
-    b.add_argument("--backend", choices=["neural", "exact", "hybrid", "quadrature", "sphere"],
+    b.add_argument("--backend", choices=["neural", "exact", "hybrid", "quadrature", "quadrature_fast",
+                                         "sphere"],
                    default=None,
                    help="default neural (tolerance: exact); hybrid: the nets' classifier "
                         "detects, exact geometry resolves (cundall, tolerance); quadrature: "
                         "ray quadrature of the overlap on the shapes' direction tables "
-                        "(cundall, fidelity); sphere: gradients only")
+                        "(cundall, fidelity; quadrature_fast: a coarser fine grid); sphere: "
+                        "gradients only")
     b.add_argument("--n", type=_positive("--n"), default=2400)
     b.add_argument("--vertices", type=_positive("--vertices"), default=400)
     b.add_argument("--steps", type=_positive("--steps"), default=None,
@@ -227,11 +229,11 @@ def _add_run_parser(sub: "argparse._SubParsersAction") -> None:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     r.add_argument("scene", choices=[sc.name for sc in known],  # argparse %-formats help
                    help="; ".join(f"{sc.name}: {sc.description}" for sc in known).replace("%", "%%"))
-    r.add_argument("--backend", choices=["neural", "exact", "quadrature", "both"],
+    r.add_argument("--backend", choices=["neural", "exact", "quadrature", "quadrature_fast", "both"],
                    default="neural",
                    help="quadrature: ray quadrature of the overlaps on the shapes' direction "
-                        f"tables (pure JAX, no nets); both: {both} only (measures the two side "
-                        "by side)")
+                        "tables (pure JAX, no nets; quadrature_fast: a coarser fine grid); "
+                        f"both: {both} only (measures the two side by side)")
     r.add_argument("--preset", choices=presets, default="quick",
                    help="paper: the paper's sizes; quick: scaled down, minutes on 2 cores")
     r.add_argument("--density", choices=["dense", "loose"], default="dense", help=taking("density"))

@@ -17,7 +17,7 @@ class Scenario:
     options listed in `options` and preset fields to override (n, dt, `--set KEY=VALUE`).
     metrics: the headline metrics (key -> meaning) the command prints after a run.
     backends: the `--backend` values it takes ("both": neural and exact side by side;
-    "quadrature": ray quadrature of the overlaps, pure JAX).
+    "quadrature", "quadrature_fast": ray quadrature of the overlaps, pure JAX).
     """
 
     name: str
@@ -26,7 +26,7 @@ class Scenario:
     run: Callable[..., dict]
     metrics: Mapping[str, str] = field(default_factory=dict)
     options: tuple[str, ...] = ("nets", "seed")
-    backends: tuple[str, ...] = ("neural", "exact", "quadrature")
+    backends: tuple[str, ...] = ("neural", "exact", "quadrature", "quadrature_fast")
 
 
 _REGISTRY: dict[str, Scenario] = {}

@@ -85,6 +85,19 @@ def test_forces_on_a_column_at_rest_are_within_a_few_percent_of_manifold3d(colum
     assert (ve * ae)[missed].sum() < 0.01 * (ve * ae).sum()  # only the faintest are missed
 
 
+def test_the_fast_grid_trades_accuracy_for_rays(column):
+    """`quadrature_fast`'s 12 x 12 fine grid on the same column: still within 6 % of manifold3d,
+    and no closer than the default 16 x 16 grid."""
+    from jaxdem.contact.kernels import KERNELS
+
+    shape, pose, ex, qd = column
+    fast = _quadrature(shape, pose, KERNELS["quadrature_fast"].rays)
+    flag = np.asarray(ex.flag, bool)
+    ref = np.where(flag, ex.volume * ex.area, 0.0)
+    err = lambda q: np.abs(q["volume"] * q["area"] - ref).sum() / ref.sum()  # noqa: E731
+    assert err(qd) < err(fast) < 0.06
+
+
 def test_S_and_G_are_the_volumes_derivatives(column):
     """dV/dp = S and dV/dtheta = G (theta a small rotation of B about its centroid), the
     identities the energy-conserving law rests on, hold for the quadrature's own V: central

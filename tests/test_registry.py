@@ -84,7 +84,7 @@ def test_every_scenario_has_a_quick_preset_and_a_run_taking_its_options(name):
     flags = set(vars(build_parser().parse_args(["run", name, "--out", "x"])))
     for option in sc.options:  # each is a `jaxdem run` flag the run accepts
         assert option in flags and (option in params or takes_any)
-    assert set(sc.backends) <= {"neural", "exact", "quadrature", "both"}
+    assert set(sc.backends) <= {"neural", "exact", "quadrature", "quadrature_fast", "both"}
 
 
 def test_run_help_lists_exactly_the_registered_names(capsys):

@@ -355,6 +355,15 @@ class QuadraturePair:
         return out, {f"need_{cands}": jnp.sum(b.mask), f"need_{near}": jnp.sum(live_c & close)}
 
 
+@kernel("quadrature_fast")
+@dataclass(frozen=True)
+class QuadratureFastPair(QuadraturePair):
+    """`QuadraturePair` on a 12 x 12 fine grid: about 1.6 times faster, about 4 % force error
+    on dense states instead of 2.5 % (`Simulation(backend="quadrature_fast")`)."""
+
+    rays: quadrature.Rays = quadrature.Rays(fine=12)
+
+
 @kernel("fallback")
 @dataclass(frozen=True)
 class FallbackPair:
