@@ -33,6 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..nets.features import FACE_AXES, lookup_rho
+from ..numerics import safe_norm
 from ..quaternions import quat_to_matrix
 
 Array = jax.Array
@@ -210,7 +211,7 @@ def fields(pose: Array, centre: Array, half: Array, table_a: Array, table_b: Arr
     rot = quat_to_matrix(pose[:, 3:7] / jnp.linalg.norm(pose[:, 3:7], axis=-1, keepdims=True))
     r, w = grid(centre, half, rays.fine)
     v, S, G = _integral(r, w, rel, rot, table_a, table_b, rays.newton)
-    area = jnp.linalg.norm(S, axis=-1)
+    area = safe_norm(S)  # zero for a non-contact, with a finite derivative there
     ok = area > 0
     a2 = jnp.where(ok, area ** 2, 1.0)[:, None]
     return {"volume": v, "S": S, "G": G, "area": area,

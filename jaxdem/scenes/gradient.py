@@ -31,14 +31,15 @@ def _scene(backend: str, x, q, v, damping: float):
 
 def gradient_scene(backend: str = "sphere", nets=None):
     """The Simulation of the derivative checks (float64 when built under `jax.enable_x64`;
-    spheres or sand grains): grains A and B first settled on the floor (damped), then,
+    spheres, or sand grains under the nets or the quadrature): grains A and B first settled on the floor (damped), then,
     undamped, A sent sliding along x at 0.2 m/s and C dropped at 0.3 m/s onto B from 0.2 mm
     above it."""
     from ..engine import Simulation
     from ..quaternions import quat_to_matrix
     from ..shapes import sand
 
-    kw = {} if backend == "sphere" else {"backend": "neural", "nets": nets, "fallback": None}
+    kw = ({} if backend == "sphere" else {"backend": "quadrature"} if backend == "quadrature"
+          else {"backend": "neural", "nets": nets, "fallback": None})
     verts = None if backend == "sphere" else np.asarray(sand(400).vertices) * D_EQ
     low = 0.5 * D_EQ if verts is None else -float(verts[:, 2].min())
     x = np.array([[0.0, 0.0, low], [0.05, 0.0, low]])
