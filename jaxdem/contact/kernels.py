@@ -358,10 +358,10 @@ class QuadraturePair:
 @kernel("quadrature_fast")
 @dataclass(frozen=True)
 class QuadratureFastPair(QuadraturePair):
-    """`QuadraturePair` on a 12 x 12 fine grid: about 1.6 times faster, about 4 % force error
-    on dense states instead of 2.5 % (`Simulation(backend="quadrature_fast")`)."""
+    """`QuadraturePair` on a 12 x 12 fine grid with one Newton step: faster, and about 4 %
+    force error on dense states instead of 2.5 % (`Simulation(backend="quadrature_fast")`)."""
 
-    rays: quadrature.Rays = quadrature.Rays(fine=12)
+    rays: quadrature.Rays = quadrature.Rays(fine=12, newton=1)
 
 
 @kernel("fallback")

@@ -7,20 +7,21 @@ t_B < rho_A the ray runs through the overlap, so
 
 (both grains star-shaped about their centroids, as the direction tables already assume). rho
 comes from each shape's cube-map table of exact ray casts (`jaxdem.nets.features`, finer than
-the nets' table); t_B by Newton's method on f(t) = |w| - rho_B(w / |w|), w = R^T (t u - p) the
-ray's point in B's frame, from t = rho_A: a shallow overlap lies close to A's surface.
+the nets' table), bilinear with its analytic gradient; t_B by Newton's method on
+f(t) = |w| - rho_B(w / |w|), w = R^T (t u - p) the ray's point in B's frame, started where the
+ray enters a sphere about B's centroid.
 
-The integral runs in two passes over gnomonic grids of rays: a coarse grid over a fixed cap about
-the centre line finds the lens (the rays through the overlap), a fine grid over the lens's extent
-integrates it. Everything else follows from V as a function of B's pose, by automatic
-differentiation: S = dV/dp (area |S|, normal -S/|S|), G = dV/dtheta (theta a small rotation of B
-about its centroid), the line of action and the twist couple as for the potential nets
-(`jaxdem.nets.potential`). The force and moment are then the exact gradient of 1/2 k_n V^2 of the
-quadrature's V, so the contact law conserves energy with this geometry. The grids are placed
-from the coarse pass and held fixed under differentiation.
+The integral runs in two passes over gnomonic grids of rays: a coarse grid over a cap about the
+centre line (wider for a deep overlap) finds the lens, the rays whose point on A's surface lies
+inside B; a fine grid over the lens's extent integrates it. S = dV/dp (area |S|, normal -S/|S|)
+and G = dV/dtheta (theta a small rotation of B about its centroid) follow ray by ray from the
+implicit function theorem, the line of action and the twist couple as for the potential nets
+(`jaxdem.nets.potential`): the force and moment are the gradient of 1/2 k_n V^2 of the
+quadrature's V, with the grids held where the coarse pass put them.
 
-Accuracy is set by the fine grid (`Rays.fine`) and the table (`Rays.table`): on dense states at
-rest the summed normal-force error against manifold3d is 2-4 % (docs/BENCHMARKS.md).
+Accuracy is set by the fine grid (`Rays.fine`) and the table (`Rays.table`): on dense states
+the summed normal-force error against manifold3d is 2-3 % (docs/BENCHMARKS.md, docs/PHYSICS.md
+§3a).
 """
 
 from __future__ import annotations
@@ -41,8 +42,8 @@ Array = jax.Array
 
 @dataclass(frozen=True)
 class Rays:
-    """The quadrature's resolution: coarse x coarse rays over a cap of `half_angle` degrees about
-    the centre line, fine x fine over the lens found, `newton` steps for where a ray enters B,
+    """The quadrature's resolution: coarse x coarse rays over a cap of at least `half_angle`
+    degrees about the centre line, fine x fine over the lens found, `newton` steps for where a ray enters B,
     and the direction table's cells per cube-face edge."""
 
     coarse: int = 7
@@ -60,6 +61,8 @@ class Rays:
 
 
 CHUNK = 512  # pairs per pass: the rays of a chunk stay in cache (30 % faster than one pass)
+LENS_MARGIN = 1.3  # the coarse cap's half-angle over the centre-line estimate of a lens's
+CAP_MAX = 70.0  # degrees: the widest coarse cap
 STEP_MAX = 0.05  # largest Newton step (unit frame): a ray that misses B runs off, not back
 CONVERGED = 1e-3  # |f| (unit frame) below which a ray has entered B
 NEAR = 0.01  # a pair goes to the fine pass when a coarse ray comes this close to overlapping
@@ -145,6 +148,17 @@ def _slope(df: Array, rays: Array) -> Array:
     return jnp.minimum(jnp.sum(df * rays, -1), -0.05)
 
 
+def _sphere_guess(ra: Array, rays: Array, rel: Array, rot: Array, table_b: Array) -> Array:
+    """A first t_B for Newton: where each ray enters the sphere about B's centroid whose radius
+    is rho_B towards A's surface point on the ray (rho_A where the ray misses that sphere), so
+    that deep overlaps start near their root too."""
+    y = ra[..., None] * rays - rel[..., None, :]
+    rb = lookup_rho(table_b, jnp.einsum("...ki,...ij->...kj", y, rot))
+    along = jnp.einsum("...ki,...i->...k", rays, rel)
+    disc = rb ** 2 - (jnp.sum(rel * rel, -1)[..., None] - along ** 2)
+    return jnp.where(disc > 0, along - jnp.sqrt(jnp.where(disc > 0, disc, 1.0)), ra)
+
+
 def entry(rays: Array, rel: Array, rot: Array, table_a: Array, table_b: Array,
           steps: int) -> tuple[Array, Array, Array, Array]:
     """(rho_A, t_B, entered, df) along rays (…, k, 3) from A's centroid, B at rel with rotation
@@ -152,7 +166,7 @@ def entry(rays: Array, rel: Array, rot: Array, table_a: Array, table_b: Array,
     capped at STEP_MAX), whether it converged onto B's surface, and f's gradient there, which
     gives t_B's derivatives in B's pose."""
     ra = lookup_rho(table_a, rays)
-    t = ra
+    t = _sphere_guess(ra, rays, rel, rot, table_b)
     for _ in range(steps):
         val, df = _into_b(t, rays, rel, rot, table_b)
         t = t + jnp.clip(-val / _slope(df, rays), -STEP_MAX, STEP_MAX)
@@ -182,9 +196,15 @@ def lens(rel: Array, rot: Array, table_a: Array, table_b: Array, rays: Rays) -> 
     reaching ray where none is), the width their extent about it plus one coarse cell. A ray
     runs through the overlap where A's surface point on it lies inside B, so one evaluation
     per coarse ray finds the lens."""
-    u = rel / jnp.linalg.norm(rel, axis=-1, keepdims=True)
-    cap = np.tan(np.radians(rays.half_angle))
-    r, _ = grid(u, jnp.full(u.shape[:-1], cap, u.dtype), rays.coarse)
+    dist = jnp.linalg.norm(rel, axis=-1)
+    u = rel / dist[..., None]
+    # a deep overlap's lens is wider than the fixed cap: two spheres whose radii sum to
+    # rho_A + rho_B on the centre line meet at arccos(r / (rho_A + rho_B)) from it
+    reach = lookup_rho(table_a, u) + lookup_rho(
+        table_b, -jnp.einsum("...i,...ij->...j", u, rot))
+    angle = jnp.arccos(jnp.clip(dist / jnp.maximum(reach, dist), -1.0, 1.0))
+    cap = jnp.tan(jnp.clip(LENS_MARGIN * angle, np.radians(rays.half_angle), np.radians(CAP_MAX)))
+    r, _ = grid(u, cap, rays.coarse)
     val, df = _into_b(lookup_rho(table_a, r), r, rel, rot, table_b)
     gap = val / _slope(df, r)  # one Newton step's rho_A - t_B: positive where A's surface is in B
     pos = gap > 0
@@ -194,9 +214,9 @@ def lens(rel: Array, rot: Array, table_a: Array, table_b: Array, rays: Rays) -> 
     centre = centre / jnp.linalg.norm(centre, axis=-1, keepdims=True)
     e1, e2 = _frame(centre)
     along = jnp.einsum("...ki,...i->...k", r, centre)
-    reach = jnp.maximum(jnp.abs(jnp.einsum("...ki,...i->...k", r, e1)),
+    offset = jnp.maximum(jnp.abs(jnp.einsum("...ki,...i->...k", r, e1)),
                         jnp.abs(jnp.einsum("...ki,...i->...k", r, e2))) / along
-    half = jnp.max(jnp.where(pos, reach, 0.0), -1) + 2.0 * cap / rays.coarse
+    half = jnp.max(jnp.where(pos, offset, 0.0), -1) + 2.0 * cap / rays.coarse
     return centre, half, jnp.max(gap, -1) > -NEAR
 
 
