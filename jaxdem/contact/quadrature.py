@@ -202,7 +202,8 @@ def lens(rel: Array, rot: Array, table_a: Array, table_b: Array, rays: Rays) -> 
     # rho_A + rho_B on the centre line meet at arccos(r / (rho_A + rho_B)) from it
     reach = lookup_rho(table_a, u) + lookup_rho(
         table_b, -jnp.einsum("...i,...ij->...j", u, rot))
-    angle = jnp.arccos(jnp.clip(dist / jnp.maximum(reach, dist), -1.0, 1.0))
+    cos = jax.lax.stop_gradient(dist / jnp.maximum(reach, dist))  # where rays go, not V itself
+    angle = jnp.arccos(jnp.minimum(cos, 1.0 - 1e-7))
     cap = jnp.tan(jnp.clip(LENS_MARGIN * angle, np.radians(rays.half_angle), np.radians(CAP_MAX)))
     r, _ = grid(u, cap, rays.coarse)
     val, df = _into_b(lookup_rho(table_a, r), r, rel, rot, table_b)
