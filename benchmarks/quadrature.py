@@ -48,7 +48,7 @@ def paper_poses(data: Path, backend: str) -> dict:
     import numpy as np
 
     from jaxdem.contact import quadrature as Q
-    from jaxdem.contact.kernels import KERNELS
+    from jaxdem.contact.quadrature_kernels import QuadratureFastPair, QuadraturePair
     from jaxdem.data import load_dataset
     from jaxdem.nets.training import MAE_FEATURES
     from jaxdem.quaternions import quat_to_matrix
@@ -57,7 +57,7 @@ def paper_poses(data: Path, backend: str) -> dict:
         subprocess.run([sys.executable, "-m", "jaxdem.cli", "dataset", *TEST_SET, "--out",
                         str(data), "--quiet"], check=True)
     ds = load_dataset(data)
-    rays = KERNELS[backend].rays
+    rays = {"quadrature": QuadraturePair, "quadrature_fast": QuadratureFastPair}[backend].rays
     t = jnp.asarray(Q.rho_table(ds.shape, rays.table))
     p = jnp.asarray(ds.inputs, jnp.float32)
     rot = quat_to_matrix(p[:, 3:7] / jnp.linalg.norm(p[:, 3:7], axis=-1, keepdims=True))

@@ -88,10 +88,10 @@ def test_forces_on_a_column_at_rest_are_within_a_few_percent_of_manifold3d(colum
 def test_the_fast_grid_trades_accuracy_for_rays(column):
     """`quadrature_fast`'s 12 x 12 fine grid on the same column: still within 6 % of manifold3d,
     and no closer than the default 16 x 16 grid."""
-    from jaxdem.contact.kernels import KERNELS
+    from jaxdem.contact.quadrature_kernels import QuadratureFastPair
 
     shape, pose, ex, qd = column
-    fast = _quadrature(shape, pose, KERNELS["quadrature_fast"].rays)
+    fast = _quadrature(shape, pose, QuadratureFastPair.rays)
     flag = np.asarray(ex.flag, bool)
     ref = np.where(flag, ex.volume * ex.area, 0.0)
     err = lambda q: np.abs(q["volume"] * q["area"] - ref).sum() / ref.sum()  # noqa: E731

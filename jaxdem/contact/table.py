@@ -21,6 +21,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from ..shapes import Shape
+from . import quadrature_kernels  # noqa: F401  (registers the quadrature backends)
 from .kernels import (KERNELS, ExactPair, ExactWall, FallbackPair, FallbackWall, HybridPair,
                       IncrementalExact, NeuralPair, NeuralWall, PotentialPair, SpherePair,
                       SphereWall)
