@@ -95,7 +95,8 @@ def jobs(states: list[str], nets: list[str], threads: int, steps: int, repeats: 
     out["cundall/quadrature_fast"] = ["cundall", "--backend", "quadrature_fast", *timing]
     out.update({f"cundall/{n}": ["cundall", "--nets", n, *timing] for n in nets})
     for contact in ("quadrature", "regressor", "potential"):
-        out[f"energy/{contact}"] = ["energy", "--contact", contact, "--side", "2", "--steps", "6000"]
+        out[f"energy/{contact}"] = ["energy", "--contact", contact, "--side", "2",
+                                    "--steps", "6000"]
     return out
 
 
@@ -118,7 +119,8 @@ def render(results: dict, command: str) -> str:
         "walls force error | normal error (deg) |", "|---|---|---|---|---|---|---|---|"]
     for r in fid.values():
         walls = fmt(r["pb"]["force_error"]) if "pb" in r else "–"
-        lines.append(f"| {r['backend']} | {r['state']} | {r['candidates']} | {r['flag_error']:.4f} | "
+        lines.append(f"| {r['backend']} | {r['state']} | {r['candidates']} | "
+                     f"{r['flag_error']:.4f} | "
                      f"{fmt(r['volume_error'])} | **{fmt(r['force_error'])}** | "
                      f"{fmt(r['pp']['force_error'])} / {walls} | {fmt(r['normal_error_deg'], 2)} |")
     lines += ["", "By overlap depth (units of d_eq):", ""]
@@ -149,7 +151,8 @@ def render(results: dict, command: str) -> str:
     if ene:
         lines += ["", "Energy in the undamped, frictionless collision of 8 grains (`jaxdem bench "
                       "energy --side 2 --steps 6000`: the grains meet and part):", "",
-                  "| contact model | energy drift | largest deviation on the way |", "|---|---|---|"]
+                  "| contact model | energy drift | largest deviation on the way |",
+                  "|---|---|---|"]
         for name, r in ene.items():
             lines.append(f"| {name} | {r['energy_drift']:.2e} | {r['max_deviation']:.2e} |")
     lines += ["", MARK_END]

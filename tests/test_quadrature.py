@@ -143,7 +143,7 @@ def test_two_mesh_spheres_meet_as_manifold3d_says():
     u = rng.standard_normal((12, 3))
     u /= np.linalg.norm(u, axis=1, keepdims=True)
     r_out = 2.0 * float(np.max(np.linalg.norm(shape.vertices, axis=1)))
-    depth = np.linspace(0.008, 0.05, 12)  # below the vertices' sphere: facets lie up to 0.005 inside
+    depth = np.linspace(0.008, 0.05, 12)  # from the vertices' sphere: facets lie 0.005 inside
     q = rng.standard_normal((12, 4))
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     pose = np.concatenate([u * (r_out - depth)[:, None], q], 1)

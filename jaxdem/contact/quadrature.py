@@ -43,8 +43,8 @@ Array = jax.Array
 @dataclass(frozen=True)
 class Rays:
     """The quadrature's resolution: coarse x coarse rays over a cap of at least `half_angle`
-    degrees about the centre line, fine x fine over the lens found, `newton` steps for where a ray enters B,
-    and the direction table's cells per cube-face edge."""
+    degrees about the centre line, fine x fine over the lens found, `newton` steps for where a
+    ray enters B, and the direction table's cells per cube-face edge."""
 
     coarse: int = 7
     fine: int = 16
@@ -55,16 +55,16 @@ class Rays:
     def __post_init__(self):
         for name in ("coarse", "fine", "newton", "table"):
             if int(getattr(self, name)) < 1:
-                raise ValueError(f"Rays.{name} must be a positive integer, got {getattr(self, name)}")
+                raise ValueError(f"Rays.{name} must be a positive integer, got "
+                                 f"{getattr(self, name)}")
         if not 0.0 < self.half_angle < 80.0:
             raise ValueError(f"Rays.half_angle must lie in (0, 80) degrees, got {self.half_angle}")
 
 
 CHUNK = 512  # pairs per pass: the rays of a chunk stay in cache (30 % faster than one pass)
-LENS_MARGIN = 1.3  # the coarse cap's half-angle over the centre-line estimate of a lens's
+LENS_MARGIN = 1.3  # the coarse cap's half-angle over the centre-line estimate of the lens's
 CAP_MAX = 70.0  # degrees: the widest coarse cap
 STEP_MAX = 0.05  # largest Newton step (unit frame): a ray that misses B runs off, not back
-CONVERGED = 1e-3  # |f| (unit frame) below which a ray has entered B
 NEAR = 0.01  # a pair goes to the fine pass when a coarse ray comes this close to overlapping
 
 
@@ -160,25 +160,26 @@ def _sphere_guess(ra: Array, rays: Array, rel: Array, rot: Array, table_b: Array
 
 
 def entry(rays: Array, rel: Array, rot: Array, table_a: Array, table_b: Array,
-          steps: int) -> tuple[Array, Array, Array, Array]:
-    """(rho_A, t_B, entered, df) along rays (…, k, 3) from A's centroid, B at rel with rotation
-    rot: where each ray crosses A's surface and enters B (Newton on f from t = rho_A, steps
-    capped at STEP_MAX), whether it converged onto B's surface, and f's gradient there, which
-    gives t_B's derivatives in B's pose."""
+          steps: int) -> tuple[Array, Array, Array]:
+    """(rho_A, t_B, df) along rays (…, k, 3) from A's centroid, B at rel with rotation rot:
+    where each ray crosses A's surface and enters B (Newton on f from `_sphere_guess`, steps
+    capped at STEP_MAX; a ray that misses B runs off beyond rho_A), and f's gradient there,
+    which gives t_B's derivatives in B's pose."""
     ra = lookup_rho(table_a, rays)
     t = _sphere_guess(ra, rays, rel, rot, table_b)
     for _ in range(steps):
         val, df = _into_b(t, rays, rel, rot, table_b)
         t = t + jnp.clip(-val / _slope(df, rays), -STEP_MAX, STEP_MAX)
-    val, df = _into_b(t, rays, rel, rot, table_b)
-    return ra, t, jnp.abs(val) < CONVERGED, df
+    _, df = _into_b(t, rays, rel, rot, table_b)
+    return ra, t, df
 
 
 def _integral(rays: Array, w: Array, rel: Array, rot: Array, table_a: Array, table_b: Array,
               steps: int) -> tuple[Array, Array, Array]:
-    """(V, S = dV/dp, G = dV/dtheta) of one grid of rays. With y = t u - p the ray's entry point relative to B's centroid, f's derivatives are
-    df/dt = df . u, df/dp = -df, df/dtheta = df x y, and dt = -(df/dq) dq / (df/dt)."""
-    ra, t, hit, df = entry(rays, rel, rot, table_a, table_b, steps)
+    """(V, S = dV/dp, G = dV/dtheta) of one grid of rays. With y = t u - p the ray's entry point
+    relative to B's centroid, f's derivatives are df/dt = df . u, df/dp = -df and
+    df/dtheta = df x y, so dt = -(df/dq) dq / (df/dt)."""
+    ra, t, df = entry(rays, rel, rot, table_a, table_b, steps)
     inside = ra > t
     tp = jnp.maximum(t, 0.0)
     dv = jnp.where(inside, (ra ** 3 - tp ** 3) / 3.0, 0.0)
@@ -189,7 +190,8 @@ def _integral(rays: Array, w: Array, rel: Array, rot: Array, table_a: Array, tab
     return jnp.sum(dv * w, -1), S, G
 
 
-def lens(rel: Array, rot: Array, table_a: Array, table_b: Array, rays: Rays) -> tuple[Array, Array, Array]:
+def lens(rel: Array, rot: Array, table_a: Array, table_b: Array,
+         rays: Rays) -> tuple[Array, Array, Array]:
     """The coarse pass over poses (…): (centre, half-width in tangent units) of the fine grid
     over the lens, and whether the pair may overlap (a coarse ray within NEAR of it). The
     centre is the overlap-weighted mean of the coarse rays through the overlap (the deepest-
@@ -216,7 +218,7 @@ def lens(rel: Array, rot: Array, table_a: Array, table_b: Array, rays: Rays) -> 
     e1, e2 = _frame(centre)
     along = jnp.einsum("...ki,...i->...k", r, centre)
     offset = jnp.maximum(jnp.abs(jnp.einsum("...ki,...i->...k", r, e1)),
-                        jnp.abs(jnp.einsum("...ki,...i->...k", r, e2))) / along
+                         jnp.abs(jnp.einsum("...ki,...i->...k", r, e2))) / along
     half = jnp.max(jnp.where(pos, offset, 0.0), -1) + 2.0 * cap / rays.coarse
     return centre, half, jnp.max(gap, -1) > -NEAR
 
@@ -249,7 +251,10 @@ def chunked(fn, *arrays: Array, chunk: int = CHUNK):
     if m <= chunk:
         return fn(*arrays)
     k = -(-m // chunk)
-    pad = lambda a: jnp.concatenate([a, jnp.broadcast_to(a[:1], (k * chunk - m,) + a.shape[1:])])  # noqa: E731
+
+    def pad(a):
+        return jnp.concatenate([a, jnp.broadcast_to(a[:1], (k * chunk - m,) + a.shape[1:])])
+
     out = jax.lax.map(lambda xs: fn(*xs), tuple(pad(a).reshape((k, chunk) + a.shape[1:])
                                                   for a in arrays))
     return jax.tree.map(lambda v: v.reshape((k * chunk,) + v.shape[2:])[:m], out)
