@@ -44,7 +44,7 @@ def relative_pose(x_a: Array, q_a: Array, x_b: Array, q_b: Array, d_a: Array) ->
 
 
 def candidate_poses(x_a: Array, q_a: Array, x_b: Array, q_b: Array, d_a: Array, mask: Array,
-                     cap: int, dtype) -> tuple[Array, Array, Array]:
+                    cap: int, dtype) -> tuple[Array, Array, Array]:
     """The masked pairs compacted into `cap` rows: (their slots, live rows, the nets' raw
     inputs: B's pose in A's unit frame, an idle pose on padding rows)."""
     _, at, live = compact(mask, cap)
@@ -74,7 +74,7 @@ def pair_kind(graphdef, params, x_a: Array, q_a: Array, x_b: Array, q_b: Array, 
     buffer too and flagged, for the exact fallback to decide."""
     net = nnx.merge(graphdef, params)
     at_c, live_c, pose = candidate_poses(x_a, q_a, x_b, q_b, d_a, mask, caps[0],
-                                          net.table_a[...].dtype)
+                                         net.table_a[...].dtype)
     feats = net.features(pose, patch=False)
     log_p = net.log_probs(feats)[..., 1]
     unsure = live_c & (jnp.abs(jnp.exp(log_p) - 0.5) < confidence - 0.5)

@@ -33,7 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..nets.features import FACE_AXES, lookup_rho
+from ..nets.features import lookup_rho
 from ..numerics import safe_norm
 from ..quaternions import quat_to_matrix
 
@@ -110,7 +110,7 @@ def rho_and_gradient(table: Array, w: Array) -> tuple[Array, Array]:
     on0 = (ax[..., 0] >= ax[..., 1]) & (ax[..., 0] >= ax[..., 2])
     on1 = ~on0 & (ax[..., 1] >= ax[..., 2])
     pick = lambda v0, v1, v2: jnp.where(on0, v0, jnp.where(on1, v1, v2))  # noqa: E731
-    major = pick(x0, x1, x2)  # the face's axis, then its two in-face axes (FACE_AXES)
+    major = pick(x0, x1, x2)  # the face's axis, then its two in-face axes (features.FACE_AXES)
     o0, o1 = pick(x1, x0, x0), pick(x2, x2, x1)
     inv = 1.0 / jnp.abs(major)
     uv = jnp.stack([o0, o1], -1) * inv[..., None]
