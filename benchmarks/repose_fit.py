@@ -58,13 +58,15 @@ def angles(run: Path) -> dict:
     out = {"run": str(run), "backend": cfg["backend"],
            "nets": cfg["nets"] if cfg["backend"] == "neural" else None, "kt": cfg["kt"],
            "t": float(cfg["collapse"]), "n": len(x), "metrics_angle": cfg["repose_angle_deg"]}
-    out["fits"] = {label: analysis.repose_angle(x, top, bw * d_eq, lo, hi)["angle_deg"]
-                   for label, lo, hi, bw in FITS}
+    fits = {label: analysis.repose_angle(x, top, bw * d_eq, lo, hi) for label, lo, hi, bw in FITS}
+    out["fits"] = {label: f["angle_deg"] for label, f in fits.items()}
+    out["points"] = {label: int(np.sum(f["fit"])) for label, f in fits.items()}
     first = out["fits"][FITS[0][0]]
     if abs(first - out["metrics_angle"]) > 1e-6:
         raise ValueError(f"{run}: its checkpoint is not the state its metrics measured "
                          f"({first:.2f}° against {out['metrics_angle']:.2f}°): rerun the run to its end")
     out["fits"]["crest to toe: atan(H / L)"] = float(np.degrees(np.arctan(top.max() / x.max())))
+    out["points"]["crest to toe: atan(H / L)"] = 2
     return out
 
 
@@ -79,11 +81,12 @@ def render(r: dict, command: str) -> str:
     fits = list(rows[0]["fits"])
     lines = heading(MARK_BEGIN, "### The angle of repose by other fits", command) + [
         "Each run's saved final state (250 grains, 10 d_eq between the side walls). The first "
-        "column is the angle the scenarios report; the crest-to-toe line runs from the highest "
-        "grain top at the back wall to the farthest grain.", "",
+        "row is the angle the scenarios report; the crest-to-toe line runs from the highest "
+        "grain top at the back wall to the farthest grain. In brackets: the profile points "
+        "the line is fitted to.", "",
         "| fit | " + " | ".join(label(x) for x in rows) + " |",
         "|---|" + "---|" * len(rows)]
-    lines += [f"| {f} | " + " | ".join(f"{x['fits'][f]:.1f}°" for x in rows) + " |"
+    lines += [f"| {f} | " + " | ".join(f"{x['fits'][f]:.1f}° ({x['points'][f]})" for x in rows) + " |"
               for f in fits]
     return "\n".join(lines + ["", MARK_END]) + "\n"
 
