@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from common import add_results_args, heading, load_results, save_json, write_results
+from scenarios.packing import D_EQ
 
 MARK_BEGIN, MARK_END = "<!-- repose_fit:start -->", "<!-- repose_fit:end -->"
 FITS = (  # (label, window lo, window hi, bin width in d_eq)
@@ -29,36 +30,34 @@ FITS = (  # (label, window lo, window hi, bin width in d_eq)
 )
 
 
-def final_tops(run: Path) -> tuple[np.ndarray, np.ndarray, float]:
-    """(x along the run-out, highest point of each grain, d_eq) of a run's saved state."""
+def final_tops(run: Path, cfg: dict) -> tuple[np.ndarray, np.ndarray]:
+    """(x along the run-out, highest point of each grain) of a run's saved state."""
     import jax
     import orbax.checkpoint as ocp
 
     import scenarios.common as sc
     from jaxdem import analysis
 
-    cfg = json.loads((run / "metrics.json").read_text())
     with jax.enable_x64(True):
         raw = ocp.StandardCheckpointer().restore((run / "checkpoint" / "state").resolve())
     x, q = np.asarray(raw["x"]), np.asarray(raw["q"])
     if cfg.get("fraction_b", 0.0):
         raise ValueError(f"{run}: one species of grain only")
-    d_eq = 0.01
     shape = sc.grain_species(cfg)[0][0]
-    top = analysis.tops([shape], np.zeros(len(x), int), np.full(len(x), d_eq), x, q)
-    return x[:, 0], top, d_eq
+    top = analysis.tops([shape], np.zeros(len(x), int), np.full(len(x), D_EQ), x, q)
+    return x[:, 0], top
 
 
 def angles(run: Path) -> dict:
     """The run's angle of repose by every fit of FITS and by the crest-to-toe line."""
     from jaxdem import analysis
 
-    x, top, d_eq = final_tops(run)
     cfg = json.loads((run / "metrics.json").read_text())
+    x, top = final_tops(run, cfg)
     out = {"run": str(run), "backend": cfg["backend"],
            "nets": cfg["nets"] if cfg["backend"] == "neural" else None, "kt": cfg["kt"],
            "t": float(cfg["collapse"]), "n": len(x), "metrics_angle": cfg["repose_angle_deg"]}
-    fits = {label: analysis.repose_angle(x, top, bw * d_eq, lo, hi) for label, lo, hi, bw in FITS}
+    fits = {label: analysis.repose_angle(x, top, bw * D_EQ, lo, hi) for label, lo, hi, bw in FITS}
     out["fits"] = {label: f["angle_deg"] for label, f in fits.items()}
     out["points"] = {label: int(np.sum(f["fit"])) for label, f in fits.items()}
     first = out["fits"][FITS[0][0]]
@@ -80,10 +79,10 @@ def render(r: dict, command: str) -> str:
     rows = r["rows"]
     fits = list(rows[0]["fits"])
     lines = heading(MARK_BEGIN, "### The angle of repose by other fits", command) + [
-        "Each run's saved final state (250 grains, 10 d_eq between the side walls). The first "
-        "row is the angle the scenarios report; the crest-to-toe line runs from the highest "
-        "grain top at the back wall to the farthest grain. In brackets: the profile points "
-        "the line is fitted to.", "",
+        f"Each run's saved final state ({', '.join(sorted({str(x['n']) for x in rows}))} "
+        "grains). The first row is the angle the scenarios report; the crest-to-toe line "
+        "rises by the highest grain top over the farthest grain's distance from the back wall. "
+        "In brackets: the profile points the line is fitted to.", "",
         "| fit | " + " | ".join(label(x) for x in rows) + " |",
         "|---|" + "---|" * len(rows)]
     lines += [f"| {f} | " + " | ".join(f"{x['fits'][f]:.1f}° ({x['points'][f]})" for x in rows) + " |"
