@@ -45,6 +45,12 @@ def write_results(out: Path | None, results: dict, render, begin: str, end: str)
         write_section(out, render(results, "python " + shlex.join(sys.argv)), begin, end)
 
 
+def report(out: Path | None, results: dict, render, begin: str, end: str) -> None:
+    """Print `results` as one JSON line and write their section into `out` (`write_results`)."""
+    print(json.dumps(results))
+    write_results(out, results, render, begin, end)
+
+
 def heading(begin: str, title: str, command: str) -> list[str]:
     """The first lines of a marked section: its marker, title, command, machine and date."""
     return [begin, title, "", f"Command: `{command}`  ",

@@ -17,7 +17,7 @@ import json
 import subprocess
 import sys
 
-from common import add_results_args, heading, load_results, save_json, write_results
+from common import add_results_args, heading, load_results, report, save_json
 
 MARK_BEGIN, MARK_END = "<!-- ensemble:start -->", "<!-- ensemble:end -->"
 MEMBERS = (4, 16, 64)
@@ -67,8 +67,7 @@ def main() -> int:
             if all((m["members"], m["threads"]) != (members, threads) for m in r["rows"]):
                 r["rows"].append(ensemble_row(members, threads))
                 save_json(args.json, r)
-    print(json.dumps(r))
-    write_results(args.out, r, render, MARK_BEGIN, MARK_END)
+    report(args.out, r, render, MARK_BEGIN, MARK_END)
     return 0
 
 

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common import add_results_args, heading, load_results, save_json, write_results
+from common import add_results_args, heading, load_results, report, save_json
 from scenarios.packing import D_EQ
 
 MARK_BEGIN, MARK_END = "<!-- repose_fit:start -->", "<!-- repose_fit:end -->"
@@ -98,8 +98,7 @@ def main() -> int:
     r = load_results(args.json)
     r["rows"] = [angles(run) for run in args.runs]
     save_json(args.json, r)
-    print(json.dumps(r))
-    write_results(args.out, r, render, MARK_BEGIN, MARK_END)
+    report(args.out, r, render, MARK_BEGIN, MARK_END)
     return 0
 
 

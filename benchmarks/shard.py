@@ -16,7 +16,7 @@ import os
 import subprocess
 import sys
 
-from common import add_results_args, heading, load_results, save_json, write_results
+from common import add_results_args, heading, load_results, report, save_json
 
 MARK_BEGIN, MARK_END = "<!-- shard:start -->", "<!-- shard:end -->"
 
@@ -61,8 +61,7 @@ def main() -> int:
              "cores": len(os.sched_getaffinity(0)),
              "rows": measure(args.nets, args.devices, args.steps)}
         save_json(args.json, r)
-    print(json.dumps(r))
-    write_results(args.out, r, render, MARK_BEGIN, MARK_END)
+    report(args.out, r, render, MARK_BEGIN, MARK_END)
     return 0
 
 
