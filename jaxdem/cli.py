@@ -115,6 +115,14 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--patch-steps", type=int, default=None, metavar="N",
                    help="--patch: fixed-point steps for where each ray enters the other grain "
                         "(default 3; 1 costs half the table lookups)")
+    t.add_argument("--quad", type=int, default=0, metavar="K",
+                   help="pp: add the ray quadrature's estimate of the contact fields on a K x K "
+                        "grid over the lens (e.g. 8) to the regressor's features; the regressor "
+                        "then learns only its error; 0: none")
+    t.add_argument("--quad-coarse", type=int, default=7, metavar="C",
+                   help="--quad: C x C coarse rays that find the lens")
+    t.add_argument("--quad-newton", type=int, default=1, metavar="N",
+                   help="--quad: Newton steps for where each ray enters the other grain")
     t.add_argument("--keep-classifier", action="store_true",
                    help="train the regressor alone and keep the classifier of the nets already "
                         "in --out (e.g. a copy of shipped nets): the patch is the regressor's")

@@ -27,7 +27,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     kept = _kept_classifier(bundle, args.kind, out) if args.keep_classifier else None
     cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
                       patience=args.patience, seed=args.seed, huber_delta=args.huber_delta,
-                      relative_floor=args.relative_floor, patch=args.patch,
+                      relative_floor=args.relative_floor, patch=args.patch, quad=args.quad,
+                      quad_coarse=args.quad_coarse, quad_newton=args.quad_newton,
                       **({} if args.patch_steps is None else {"patch_steps": args.patch_steps}),
                       cls=NetConfig(args.cls_width, args.cls_depth, args.activation),
                       reg=NetConfig(reg_w, args.reg_depth, args.activation),
@@ -75,9 +76,9 @@ def _train_potential(args: argparse.Namespace, ds, out, bundle, width: int) -> i
 
     if args.kind != "pp":
         raise ValueError("--net potential is a particle-particle model: use --kind pp")
-    if args.patch:
-        raise ValueError("--patch adds features to the classifier and regressor nets: leave it "
-                         "out with --net potential")
+    if args.patch or args.quad:
+        raise ValueError("--patch and --quad add features to the classifier and regressor nets: "
+                         "leave them out with --net potential")
     cfg = PotentialConfig(net=NetConfig(width, args.reg_depth, args.activation), epochs=args.epochs,
                           batch_size=args.batch_size, lr=args.lr, patience=args.patience,
                           seed=args.seed, grad_weight=args.grad_weight)

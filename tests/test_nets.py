@@ -13,6 +13,7 @@ from jaxdem.data import concat_datasets, generate_dataset, load_dataset
 from jaxdem.nets import ContactNets, NetConfig, TrainConfig, evaluate, train
 from jaxdem.nets.features import (MeshGeometry, cube_directions, direction_table, lookup,
                                   pair_features, plane_features, radial_hit)
+from jaxdem.quaternions import quat_to_matrix
 from jaxdem.rotations import random_directions, random_quaternions
 from jaxdem.shapes import sand, sphere
 
@@ -147,6 +148,46 @@ def test_patch_nets_train_save_and_load_with_their_patch(data, tmp_path):
         np.testing.assert_array_equal(np.asarray(a[k]), np.asarray(b[k]))
     with pytest.raises(ValueError, match="for pp nets only"):
         train(load_dataset(root / "pb"), TrainConfig(epochs=1, patch=3, **FAST), progress=False)
+
+
+@pytest.mark.slow
+def test_quadrature_nets_learn_the_error_of_the_quadrature_estimate(data, tmp_path):
+    """`jaxdem train --quad K`: the pp regressor reads the ray quadrature's estimate of its
+    targets and adds to it; with its MLP's output zeroed it predicts the quadrature's fields
+    exactly, which are within a few percent of manifold3d's volumes; the bundle restores it."""
+    from jaxdem.contact import quadrature as Q
+
+    root, s = data
+    ds, test = load_dataset(root / "pp"), load_dataset(root / "pp_test")
+    net, _ = train(ds, TrainConfig(epochs=3, quad=6, quad_coarse=5, **FAST), progress=False)
+    assert net.quad == Q.Rays(coarse=5, fine=6, newton=1)
+    assert net.regressor.x_mean[...].shape == (22 + 8,) and net.classifier.x_mean[...].shape == (22,)
+    assert evaluate(net, test)["accuracy"] > 90
+    _neural_backend_adds_the_patch_on_contacts_only(net, test.inputs[:200])
+    c = test.outputs["flag"].astype(bool)
+    x = jnp.asarray(test.inputs[c][:300], jnp.float32)
+    zero = nnx.clone(net)
+    zero.regressor.out.kernel[...] = jnp.zeros_like(zero.regressor.out.kernel[...])
+    zero.regressor.out.bias[...] = jnp.zeros_like(zero.regressor.out.bias[...])
+    zero.regressor.y_mean[...] = jnp.zeros_like(zero.regressor.y_mean[...])
+    got = zero.regress(zero.features(x))
+    t = jnp.asarray(Q.rho_table(s, net.quad.table))
+    rot = quat_to_matrix(x[:, 3:] / jnp.linalg.norm(x[:, 3:], axis=-1, keepdims=True))
+    f = Q.fields(x, *Q.lens(x[:, :3], rot, t, t, net.quad)[:2], t, t, net.quad)
+    np.testing.assert_allclose(np.asarray(got["volume"]), np.asarray(f["volume"]), rtol=1e-5, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(got["area"]), np.asarray(f["area"]), rtol=1e-5, atol=1e-9)
+    true_v = test.outputs["volume"][c][:300]
+    assert np.abs(np.asarray(got["volume"]) - true_v).sum() / true_v.sum() < 0.1
+    ContactNets(s, {"pp": net}, {}).save(tmp_path / "nets")
+    meta = json.loads((tmp_path / "nets" / "meta.json").read_text())
+    assert meta["kinds"]["pp"]["quad"]["fine"] == 6
+    back = ContactNets.load(tmp_path / "nets").nets["pp"]
+    assert back.quad == net.quad
+    a, b = net.predict(net.features(x)), back.predict(back.features(x))
+    for k in a:
+        np.testing.assert_array_equal(np.asarray(a[k]), np.asarray(b[k]))
+    with pytest.raises(ValueError, match="pp feature"):
+        train(load_dataset(root / "pb"), TrainConfig(epochs=1, quad=4, **FAST), progress=False)
 
 
 @pytest.mark.slow

@@ -12,8 +12,9 @@ its full recipe; finished steps are skipped on a rerun, and the commands resume)
   5. final nets: pp on paper + guided data, pb on paper data
   6. evaluation on the test data; the nets, their metrics and this recipe are copied into
      jaxdem/nets/pretrained/<shape>/
-Variants train other nets on the same data; patch variants (PATCHED) start from shipped nets
-and train a patch regressor beside their classifier on the paper and shallow-sampler data.
+Variants train other nets on the same data; patch and quadrature variants (PATCHED) start from
+shipped nets and train a regressor with patch or quadrature features beside their classifier on
+the paper and shallow-sampler data.
 Datasets go to data/ (never committed), work files to out/pretrained/<shape>/.
 """
 
@@ -63,7 +64,17 @@ PATCHED = {
     "sand-fast-patch": ("sand-fast", "sand", [
         "--epochs", "40", "--batch-size", "512", "--lr", "3e-3", "--patience", "10",
         "--reg-width", "64", "--reg-depth", "3", "--huber-delta", "0.1",
-        "--relative-floor", "0.003", "--patch", "7", "--patch-steps", "1"])}
+        "--relative-floor", "0.003", "--patch", "7", "--patch-steps", "1"]),
+    # regressors that correct the ray quadrature's estimate (docs/PHYSICS.md §4, "Quadrature
+    # features") instead of reading a patch
+    "sand-quad": ("sand", "sand", [
+        "--epochs", "40", "--batch-size", "512", "--lr", "2e-3", "--patience", "10",
+        "--reg-width", "128", "--huber-delta", "0.1", "--relative-floor", "0.003",
+        "--quad", "12", "--quad-coarse", "7", "--quad-newton", "1"]),
+    "sand-fast-quad": ("sand-fast", "sand", [
+        "--epochs", "40", "--batch-size", "512", "--lr", "3e-3", "--patience", "10",
+        "--reg-width", "64", "--reg-depth", "3", "--huber-delta", "0.1",
+        "--relative-floor", "0.003", "--quad", "8", "--quad-coarse", "7", "--quad-newton", "1"])}
 SHALLOW = {"pp_shallow_s3": (3, 300_000), "pp_shallow_t1002": (1002, 50_000)}
 
 

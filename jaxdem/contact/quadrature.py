@@ -228,7 +228,7 @@ def fields(pose: Array, centre: Array, half: Array, table_a: Array, table_b: Arr
     """Contact fields in A's unit frame of poses (M, 7) (B's position in A's unit frame and
     q_rel) on their fine grids about `centre`: volume, S = dV/dp, G = dV/dtheta (theta a small
     rotation of B about its centroid), area, normal (A -> B), point (on the line of action,
-    nearest B's centroid) and the twist couple (G . S / |S|^2 times S: the moment the line of
+    nearest B's centroid), the twist couple (G . S / |S|^2 times S: the moment the line of
     action cannot carry)."""
     rel = pose[:, :3]
     rot = quat_to_matrix(pose[:, 3:7] / jnp.linalg.norm(pose[:, 3:7], axis=-1, keepdims=True))
@@ -258,3 +258,22 @@ def chunked(fn, *arrays: Array, chunk: int = CHUNK):
     out = jax.lax.map(lambda xs: fn(*xs), tuple(pad(a).reshape((k, chunk) + a.shape[1:])
                                                   for a in arrays))
     return jax.tree.map(lambda v: v.reshape((k * chunk,) + v.shape[2:])[:m], out)
+
+
+def estimate(pose: Array, table_a: Array, table_b: Array, rays: Rays) -> Array:
+    """(M, 8) the quadrature's contact fields of poses (M, 7) in the contact regressors' target
+    layout (`jaxdem.nets.model.TARGETS["pp"]`): sqrt V, sqrt A, the foot of the line of action
+    nearest A's centroid (3) and the normal (3); zeros of V, A and normal where it finds no
+    overlap. Nets that read it as features learn only its error (`ContactNet`, `quad`)."""
+    rot = quat_to_matrix(pose[:, 3:7] / jnp.linalg.norm(pose[:, 3:7], axis=-1, keepdims=True))
+    centre, half, _ = lens(pose[:, :3], rot, table_a, table_b, rays)
+    f = fields(pose, centre, half, table_a, table_b, rays)
+    n = f["normal"]
+    foot = f["point"] - jnp.sum(f["point"] * n, -1, keepdims=True) * n
+    return jnp.concatenate([_sqrt(f["volume"])[:, None], _sqrt(f["area"])[:, None], foot, n], -1)
+
+
+def _sqrt(v: Array) -> Array:
+    """sqrt of v >= 0 with a finite derivative at 0 (zero there), for runs under jax.grad."""
+    pos = v > 0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, v, 1.0)), 0.0)

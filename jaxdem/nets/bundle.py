@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
+from ..contact import quadrature  # module, not names: it imports this package's features
 from ..shapes import Shape
 from .features import PATCH_STEPS
 from .model import ContactNet, NetConfig
@@ -167,9 +168,13 @@ class ContactNets:
                 abstract = nnx.eval_shape(lambda: PotentialNet(p, nnx.Rngs(0), blank, blank_b))
             else:
                 c, r = NetConfig(**cfg["cls"]), NetConfig(**cfg["reg"])
+                quad = quadrature.Rays(**cfg["quad"]) if cfg.get("quad") else None
+                rho = None if quad is None else tuple(
+                    None if dims is None else np.zeros(dims, np.float32) for dims in cfg["quad_tables"])
                 abstract = nnx.eval_shape(lambda: ContactNet(kind, c, r, nnx.Rngs(0), blank, blank_b,
                                                              cfg.get("patch", 0),
-                                                             cfg.get("patch_steps", PATCH_STEPS)))
+                                                             cfg.get("patch_steps", PATCH_STEPS),
+                                                             quad, rho))
             gdef, state = nnx.split(abstract)
             nets[kind] = nnx.merge(gdef, io.restore(path / kind, state))
         out = cls(stored, nets, meta, stored_b, float(meta.get("scale_b", 1.0)))
@@ -247,7 +252,15 @@ def _cfgs(net) -> dict:
     if isinstance(net, PotentialNet):
         return {"net": "potential", "potential": _cfg(net.potential)}
     return {"net": "regressor", "cls": _cfg(net.classifier), "reg": _cfg(net.regressor),
-            "patch": net.patch, "patch_steps": net.patch_steps}
+            "patch": net.patch, "patch_steps": net.patch_steps, **_quad_cfg(net)}
+
+
+def _quad_cfg(net) -> dict:
+    """meta.json entries of a net's quadrature features (none without them)."""
+    if net.quad is None:
+        return {}
+    return {"quad": asdict(net.quad), "quad_tables": [
+        list(net.rho_a[...].shape), None if net.rho_b is None else list(net.rho_b[...].shape)]}
 
 
 def _cfg(mlp) -> dict:

@@ -132,6 +132,19 @@ def pair_table(shape_a, shape_b=None, scale_b: float = 1.0, n: int = TABLE_N):
     return ta, scaled_table(tb, scale_b)
 
 
+def pair_rho_tables(shape_a, shape_b, scale_b: float, rays) -> tuple | None:
+    """(rho table of A, of B at its size in A's unit frame or None for a same-size copy) at
+    the resolution of quadrature `rays` (None: no quadrature, no tables)."""
+    if rays is None:
+        return None
+    from ..contact.quadrature import rho_table
+
+    a = rho_table(shape_a, rays.table)
+    if shape_b is None and scale_b == 1.0:
+        return a, None
+    return a, rho_table(shape_a if shape_b is None else shape_b, rays.table, scale_b)
+
+
 def _bilinear(table: jax.Array, d: jax.Array) -> jax.Array:
     """Bilinear values (..., channels) of a (6, n+1, n+1, channels) table along unit d."""
     n = table.shape[1] - 1

@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 from flax import nnx
 
+from ..contact import quadrature  # module, not names: it imports this package's features
 from ..numerics import safe_unit
 from .features import (N_FEATURES, PATCH_STEPS, n_features, pair_features, patch_features,
                        plane_features)
@@ -25,6 +26,7 @@ ACTIVATIONS = {"relu": nnx.relu, "tanh": jnp.tanh, "silu": nnx.silu, "gelu": nnx
 TARGETS = {"pp": ["sqrt_volume", "sqrt_area", "point_x", "point_y", "point_z",
                   "normal_x", "normal_y", "normal_z"],
            "pb": ["sqrt_volume", "sqrt_area", "point_x", "point_y", "point_z"]}
+QUAD_FEATURES = len(TARGETS["pp"])  # the quadrature estimate, in the targets' layout
 
 
 @dataclass(frozen=True)
@@ -67,39 +69,63 @@ class ContactNet(nnx.Module):
     """Classifier + regressor for one interaction kind ('pp' or 'pb'), with the direction
     table(s) its features need (pp between two shapes: B's table as `table_b`); pp `patch` = k
     adds the k x k patch of radial overlaps to the regressor's features
-    (`features.radial_overlaps`, with `patch_steps` fixed-point steps). The classifier sees the
-    base features alone: it runs on every candidate, and the patch's ray lookups are worth
-    their cost only on the contacts whose geometry the regressor resolves."""
+    (`features.radial_overlaps`, with `patch_steps` fixed-point steps). pp `quad` (a
+    `quadrature.Rays`, with the rho tables `quad_tables` at its resolution) adds the ray
+    quadrature's estimate of the targets (`quadrature.estimate`) and makes the regressor learn only its error: output = estimate +
+    MLP. The classifier sees the base features alone: it
+    runs on every candidate, and the rays are worth their cost only on the contacts whose
+    geometry the regressor resolves."""
 
     def __init__(self, kind: str, cls: NetConfig, reg: NetConfig, rngs: nnx.Rngs,
-                 table, table_b=None, patch: int = 0, patch_steps: int = PATCH_STEPS):
+                 table, table_b=None, patch: int = 0, patch_steps: int = PATCH_STEPS,
+                 quad: quadrature.Rays | None = None, quad_tables: tuple | None = None):
         if kind not in N_FEATURES:
             raise ValueError(f"unknown kind {kind!r}: use 'pp' or 'pb'")
         if patch < 0 or (patch and kind != "pp"):
             raise ValueError(f"patch={patch}: a patch of k x k rays (k >= 2) is for pp nets only; "
                              "0 for none")
+        if quad is not None and (kind != "pp" or quad_tables is None):
+            raise ValueError("quad: the quadrature estimate is a pp feature and needs the rho "
+                             "tables of both shapes at its resolution (quad_tables)")
         self.kind, self.patch, self.patch_steps = kind, int(patch), int(patch_steps)
+        self.quad = quad
         self.table_a = nnx.Variable(jnp.asarray(table, jnp.float32))
         self.table_b = None if table_b is None else nnx.Variable(jnp.asarray(table_b, jnp.float32))
+        ta, tb = quad_tables if quad is not None else (None, None)
+        self.rho_a = None if ta is None else nnx.Variable(jnp.asarray(ta, jnp.float32))
+        self.rho_b = None if tb is None else nnx.Variable(jnp.asarray(tb, jnp.float32))
         self.classifier = MLP(N_FEATURES[kind], 2, cls, rngs)
-        self.regressor = MLP(n_features(kind, self.patch), len(TARGETS[kind]), reg, rngs)
+        self.regressor = MLP(n_features(kind, self.patch) + (QUAD_FEATURES if quad else 0),
+                             len(TARGETS[kind]), reg, rngs)
 
     def features(self, x: jax.Array, patch: bool = True) -> jax.Array:
         """Raw inputs (pp: position 3 + quaternion 4; pb: normal 3 + distance 1) -> features;
         `patch` False: the base features alone (what the classifier reads)."""
-        if self.kind == "pp":
-            return pair_features(x[..., :3], x[..., 3:7], self.table_a[...], self._table_b(),
-                                 self.patch if patch else 0, self.patch_steps)
-        return plane_features(x[..., :3], x[..., 3], self.table_a[...])
+        if self.kind != "pp":
+            return plane_features(x[..., :3], x[..., 3], self.table_a[...])
+        base = pair_features(x[..., :3], x[..., 3:7], self.table_a[...], self._table_b())
+        return self.with_patch(x, base) if patch else base
 
     def with_patch(self, x: jax.Array, base: jax.Array) -> jax.Array:
-        """The base features `base` of raw inputs x completed by the patch (the regressor's
-        input), for the rows the classifier found in contact."""
-        if not self.patch:
-            return base
-        return jnp.concatenate([base, patch_features(x[..., :3], x[..., 3:7], self.table_a[...],
-                                                     self._table_b(), self.patch,
-                                                     self.patch_steps)], -1)
+        """The base features `base` of raw inputs x completed by the patch and the quadrature
+        estimate (the regressor's input), for the rows the classifier found in contact."""
+        parts = [base]
+        if self.patch:
+            parts.append(patch_features(x[..., :3], x[..., 3:7], self.table_a[...],
+                                        self._table_b(), self.patch, self.patch_steps))
+        if self.quad is not None:
+            rho_b = self.rho_a[...] if self.rho_b is None else self.rho_b[...]
+            est = quadrature.chunked(lambda p: quadrature.estimate(
+                p, self.rho_a[...], rho_b, self.quad), x.reshape(-1, x.shape[-1]))
+            parts.append(est.reshape(x.shape[:-1] + (QUAD_FEATURES,)))
+        return parts[0] if len(parts) == 1 else jnp.concatenate(parts, -1)
+
+    def baseline(self, feats: jax.Array) -> jax.Array:
+        """What the regressor's MLP adds to: the quadrature estimate in the features' last
+        columns, or zero."""
+        if self.quad is None:
+            return jnp.zeros(feats.shape[:-1] + (len(TARGETS[self.kind]),), feats.dtype)
+        return feats[..., -QUAD_FEATURES:]
 
     def _table_b(self) -> jax.Array | None:
         return None if self.table_b is None else self.table_b[...]
@@ -111,7 +137,7 @@ class ContactNet(nnx.Module):
     def regress(self, feats: jax.Array) -> dict[str, jax.Array]:
         """Contact fields in the unit frame (same names as the exact geometry), without the
         classifier: for rows already classified as contacts."""
-        y = self.regressor(feats)
+        y = self.regressor(feats) + self.baseline(feats)
         out = {"volume": jnp.square(jnp.maximum(y[..., 0], 0.0)),
                "area": jnp.square(jnp.maximum(y[..., 1], 0.0)), "point": y[..., 2:5]}
         if self.kind == "pp":

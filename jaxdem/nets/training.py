@@ -23,7 +23,8 @@ import optax
 from flax import nnx
 
 from ..data import Dataset
-from .features import PATCH_STEPS, pair_table
+from ..contact import quadrature  # module, not names: it imports this package's features
+from .features import PATCH_STEPS, pair_rho_tables, pair_table
 from .model import TARGETS, ContactNet, NetConfig, default_configs
 
 MAE_FEATURES = {"pp": ["volume", "area", "point_x", "point_y", "point_z",
@@ -51,6 +52,15 @@ class TrainConfig:
     # much as deep ones; None: in normalised units
     patch: int = 0  # pp: k x k rays of radial overlaps added to the features (0: none)
     patch_steps: int = PATCH_STEPS  # fixed-point steps of each ray's entry into B
+    quad: int = 0  # pp: fine grid (quad x quad rays) of the quadrature estimate the regressor
+    # corrects (0: none); quad_coarse rays a side find the lens, quad_newton steps enter B
+    quad_coarse: int = 7
+    quad_newton: int = 1
+
+    def rays(self) -> quadrature.Rays | None:
+        """The quadrature resolution of the `quad` features, or None."""
+        return (quadrature.Rays(coarse=self.quad_coarse, fine=self.quad, newton=self.quad_newton)
+                if self.quad else None)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -88,7 +98,8 @@ def _set_normalisation(net: ContactNet, f: np.ndarray, lab: np.ndarray, y: np.nd
         n = mlp.x_mean[...].shape[0]
         mlp.x_mean[...] = jnp.asarray(f[:, :n].mean(0))
         mlp.x_std[...] = jnp.asarray(f[:, :n].std(0) + 1e-6)
-    yc = y[lab == 1]
+    c = lab == 1
+    yc = y[c] - np.asarray(net.baseline(jnp.asarray(f[c])))  # what the MLP adds
     net.regressor.y_mean[...] = jnp.asarray(yc.mean(0))
     net.regressor.y_std[...] = jnp.asarray(yc.std(0) + 1e-6)
 
@@ -101,7 +112,7 @@ def _loss(params, gdef, rest, x, lab, xc, yc, fit_classifier=True, huber_delta=N
     nll = (-jnp.take_along_axis(net.log_probs(x), lab[:, None], axis=1).mean() if fit_classifier
            else jnp.zeros((), x.dtype))
     reg = net.regressor
-    err = reg.raw(xc) - (yc - reg.y_mean[...]) / reg.y_std[...]
+    err = reg.raw(xc) - (yc - net.baseline(xc) - reg.y_mean[...]) / reg.y_std[...]
     if relative_floor is not None:  # sqrt V, sqrt A: error over the true value
         scale = reg.y_std[...][:2] / jnp.maximum(yc[:, :2], relative_floor)
         err = jnp.concatenate([err[:, :2] * scale, err[:, 2:]], axis=1)
@@ -128,7 +139,8 @@ def train(ds: Dataset, cfg: TrainConfig = TrainConfig(), ckpt: str | Path | None
     shape = ds.shape
     net = ContactNet(kind, cls_cfg, reg_cfg, nnx.Rngs(cfg.seed),
                      *pair_table(shape, ds.shape_b, ds.scale_b), patch=cfg.patch,
-                     patch_steps=cfg.patch_steps)
+                     patch_steps=cfg.patch_steps, quad=cfg.rays(),
+                     quad_tables=pair_rho_tables(shape, ds.shape_b, ds.scale_b, cfg.rays()))
     f, lab, y = features_targets(ds, net)
     tr, va = split_indices(len(f), cfg.holdout, cfg.seed)
     trc, vac = tr[lab[tr] == 1], va[lab[va] == 1]
