@@ -161,3 +161,16 @@ def test_patch_regressor_cuts_the_force_error_at_rest():
     assert patch["pp"]["force_error"] < 0.5 * base["pp"]["force_error"]
     assert patch["pp"]["force_error"] < 0.45 and patch["volume_error"] < base["volume_error"]
     assert patch["pb"]["force_error"] < base["pb"]["force_error"]
+
+
+def test_quadrature_regressor_cuts_the_patch_tiers_force_error_at_rest():
+    """The shipped fast quadrature tier on the small cached packing against manifold3d: its
+    grain-pair force error is under 0.4 of the fast patch tier's (0.086 against 0.25 when
+    measured) and under 0.12, and its walls, clipped exactly for want of a wall model, agree
+    with the reference's clipping to round-off."""
+    from jaxdem.bench import fidelity
+
+    kw = dict(state="packed", n=60, side=0.04)
+    patch, quad = fidelity(nets="sand-fast-patch", **kw), fidelity(nets="sand-fast-quad", **kw)
+    assert quad["pp"]["force_error"] < min(0.12, 0.4 * patch["pp"]["force_error"])
+    assert quad["pb"]["force_error"] < 1e-9 and quad["pb"]["missed"] == quad["pb"]["extra"] == 0

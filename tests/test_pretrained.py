@@ -17,7 +17,10 @@ SHAPES = {"sphere": lambda: sphere(400), "sand": lambda: sand(400, seed=0), "bol
           "sand-fast": lambda: sand(400, seed=0),  # smaller nets for the same grain
           "sand-potential": lambda: sand(400, seed=0),  # the energy-conserving pp model
           "sand-patch": lambda: sand(400, seed=0),  # patch regressors for states at rest
-          "sand-fast-patch": lambda: sand(400, seed=0)}
+          "sand-fast-patch": lambda: sand(400, seed=0),
+          "sand-quad": lambda: sand(400, seed=0),  # regressors correcting the ray quadrature
+          "sand-fast-quad": lambda: sand(400, seed=0)}
+CLIPPED = {"sand-quad", "sand-fast-quad"}  # no wall model: the scenes clip walls exactly
 # Bounds on 2,000 fresh pp / 1,000 pb samples: the full-size test set's metrics (docs/BENCHMARKS.md)
 # minus a few standard errors of a sample this small.
 FLOORS = {"sphere": {"pp": (99.0, 3e-3), "pb": (99.2, 1.5e-3)},
@@ -26,12 +29,15 @@ FLOORS = {"sphere": {"pp": (99.0, 3e-3), "pb": (99.2, 1.5e-3)},
           "sand-fast": {"pp": (98.4, 1.8e-2), "pb": (99.5, 4e-3)},
           "sand-potential": {"pp": (97.5, 1.4e-2), "pb": (99.5, 4e-3)},
           "sand-patch": {"pp": (98.4, 9e-3), "pb": (99.5, 1.5e-3)},
-          "sand-fast-patch": {"pp": (98.4, 1.3e-2), "pb": (99.5, 4e-3)}}
+          "sand-fast-patch": {"pp": (98.4, 1.3e-2), "pb": (99.5, 4e-3)},
+          "sand-quad": {"pp": (98.4, 9e-3)},
+          "sand-fast-quad": {"pp": (98.4, 1.2e-2)}}
 
 
 def test_all_shipped_and_small():
-    assert available_pretrained() == ["bolt", "sand", "sand-fast", "sand-fast-patch", "sand-patch",
-                                      "sand-potential", "sphere"]
+    assert available_pretrained() == ["bolt", "sand", "sand-fast", "sand-fast-patch",
+                                      "sand-fast-quad", "sand-patch", "sand-potential",
+                                      "sand-quad", "sphere"]
     size = sum(f.stat().st_size for f in PRETRAINED_DIR.rglob("*") if f.is_file())
     assert size < 20e6
     with pytest.raises(ValueError, match="no shipped nets named"):
@@ -44,11 +50,14 @@ def test_shipped_nets_match_the_library_shape(name):
     nets = pretrained(name)
     shape = SHAPES[name]()
     nets.check_shape(shape)
-    assert nets.shape.same_mesh(shape) and set(nets.nets) == {"pp", "pb"}
+    kinds = {"pp"} if name in CLIPPED else {"pp", "pb"}
+    assert nets.shape.same_mesh(shape) and set(nets.nets) == kinds
     meta = nets.meta
     assert meta["recipe"]["script"] == f"python training/pretrained.py {name}"
     assert meta["training"]["pp"]["data"]["samples"] >= 1_000_000
-    assert meta["training"]["pb"]["data"]["samples"] >= 500_000
+    assert set(meta["training"]) == kinds
+    if "pb" in kinds:
+        assert meta["training"]["pb"]["data"]["samples"] >= 500_000
 
 
 # 30 s to make: every test on it is marked slow, so `make test-fast` never builds it
@@ -77,6 +86,8 @@ def test_shipped_nets_accuracy_on_fresh_data(name, fresh):
     nets = pretrained(name)
     for ds in fresh[name.split("-")[0]]:
         assert nets.fits(ds)  # data of the library shape, as `jaxdem evaluate` checks
+        if ds.kind not in nets.nets:  # walls clipped exactly
+            continue
         net = nets.nets[ds.kind]
         m = evaluate_potential(net, ds) if isinstance(net, PotentialNet) else evaluate(net, ds)
         acc, mae = FLOORS[name][ds.kind]
@@ -117,13 +128,14 @@ def test_predict_pair_is_jit_and_vmap_able():
 def test_nets_directory_layout():
     for name in available_pretrained():
         d = Path(PRETRAINED_DIR / name)
-        assert {"meta.json", "shape.npz", "pp", "pb"} <= {x.name for x in d.iterdir()}
+        kinds = {"pp"} if name in CLIPPED else {"pp", "pb"}
+        assert {"meta.json", "shape.npz", *kinds} <= {x.name for x in d.iterdir()}
 
 
 def test_shipped_nets_are_found_by_shape():
     from jaxdem.nets.bundle import pretrained_for
 
-    assert [pretrained_for(make()) for make in SHAPES.values()] == ["sphere", "sand", "bolt"] + ["sand"] * 4
+    assert [pretrained_for(make()) for make in SHAPES.values()] == ["sphere", "sand", "bolt"] + ["sand"] * 6
     assert pretrained_for(sand(400, seed=1)) is None  # another grain: no nets
 
 

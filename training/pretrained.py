@@ -55,7 +55,7 @@ VARIANTS = {"sand-fast": ("sand", {
 # tier, trained on the paper data and the shallow sampler's with errors relative to the true
 # value: the accurate end of the trade for states at rest. Per variant: the tier whose nets it
 # starts from, the nets whose wall model it takes (a wall row is cheap, so the most accurate
-# one), and the pp training options.
+# one; None: no wall model, walls clipped exactly), and the pp training options.
 PATCHED = {
     "sand-patch": ("sand", "sand", [
         "--epochs", "40", "--batch-size", "512", "--lr", "2e-3", "--patience", "10",
@@ -66,12 +66,12 @@ PATCHED = {
         "--reg-width", "64", "--reg-depth", "3", "--huber-delta", "0.1",
         "--relative-floor", "0.003", "--patch", "7", "--patch-steps", "1"]),
     # regressors that correct the ray quadrature's estimate (docs/PHYSICS.md §4, "Quadrature
-    # features") instead of reading a patch
-    "sand-quad": ("sand", "sand", [
+    # features") instead of reading a patch, without a wall model: walls clipped exactly
+    "sand-quad": ("sand", None, [
         "--epochs", "40", "--batch-size", "512", "--lr", "2e-3", "--patience", "10",
         "--reg-width", "128", "--huber-delta", "0.1", "--relative-floor", "0.003",
         "--quad", "12", "--quad-coarse", "7", "--quad-newton", "1"]),
-    "sand-fast-quad": ("sand-fast", "sand", [
+    "sand-fast-quad": ("sand-fast", None, [
         "--epochs", "40", "--batch-size", "512", "--lr", "3e-3", "--patience", "10",
         "--reg-width", "64", "--reg-depth", "3", "--huber-delta", "0.1",
         "--relative-floor", "0.003", "--quad", "8", "--quad-coarse", "7", "--quad-newton", "1"])}
@@ -110,14 +110,19 @@ def make(name: str) -> dict:
     return ship(name, work / "nets", report, runner.done)
 
 
-def start_nets(start: str, walls: str, out: Path) -> None:
-    """The shipped nets `start` with the wall model of `walls`, saved to `out`."""
+def start_nets(start: str, walls: str | None, out: Path) -> None:
+    """The shipped nets `start` with the wall model of `walls` (None: none, so the scenes clip
+    walls exactly), saved to `out`."""
     from jaxdem.nets import ContactNets, pretrained
 
-    a, w = pretrained(start), pretrained(walls)
+    a = pretrained(start)
     meta = {k: v for k, v in a.meta.items() if k not in ("recipe", "test_metrics")}
-    meta["training"] = {**a.meta["training"], "pb": w.meta["training"]["pb"]}
-    ContactNets(a.shape, {"pp": a.nets["pp"], "pb": w.nets["pb"]}, meta).save(out)
+    meta["training"] = {"pp": a.meta["training"]["pp"]}
+    nets = {"pp": a.nets["pp"]}
+    if walls is not None:
+        w = pretrained(walls)
+        meta["training"]["pb"], nets["pb"] = w.meta["training"]["pb"], w.nets["pb"]
+    ContactNets(a.shape, nets, meta).save(out)
 
 
 def make_patched(name: str) -> dict:
@@ -140,11 +145,12 @@ def make_patched(name: str) -> dict:
     if not (nets / "meta.json").exists():  # the pp classifier is kept
         start_nets(start, walls, nets)
     report = runner.run_all([
-        Step("train_pp", "pp patch regressor", ("train", "--data", data("pp_s1"),
+        Step("train_pp", "pp regressor", ("train", "--data", data("pp_s1"),
              data("pp_shallow_s3"), "--kind", "pp", "--out", str(nets), *train,
              "--keep-classifier"), 600),
         Step("evaluate", "evaluation", ("evaluate", "--nets", str(nets), "--data", data("pp_t1001"),
-             data("pb_t1001"), "--plots", str(work / "plots"), "--json"), 20, capture=True),
+             *((data("pb_t1001"),) if walls else ()), "--plots", str(work / "plots"), "--json"),
+             20, capture=True),
         Step("evaluate_shallow", "evaluation on shallow contacts",
              ("evaluate", "--nets", str(nets), "--data", data("pp_shallow_t1002"), "--json"), 20,
              capture=True)])

@@ -4,7 +4,8 @@ driver's dispatch table, keyed by species instead of geometry type).
 
     backend   mesh species                                  spheres
     neural    NeuralPair / PotentialPair per kind,          SpherePair, SphereWall
-              NeuralWall per species; with fallback='exact'
+              NeuralWall per species (ExactWall for nets
+              without a wall model); with fallback='exact'
               wrapped in FallbackPair / FallbackWall
     exact     one ExactPair for all kinds (IncrementalExact  (spheres are always analytic)
               with a tolerance > 0), ExactWall
@@ -126,7 +127,8 @@ def build(species: list[Species], backend: str, pairs: bool, walls: bool, nets, 
                 k, p = custom.for_wall(species[s], label), None
             elif shape is None:
                 k, p = SphereWall(), None
-            elif backend in ("exact", "hybrid") or custom is not None:
+            elif backend in ("exact", "hybrid") or custom is not None or \
+                    "pb" not in shape_nets(shape, nets).nets:  # nets without a wall model
                 k, p = ExactWall(shape, label=label), None
             else:
                 graphdef, p = nnx.split(shape_nets(shape, nets).nets["pb"])
