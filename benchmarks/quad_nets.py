@@ -9,6 +9,7 @@ docs/BENCHMARKS.md.
     python benchmarks/quad_nets.py --json out/quad_nets.json --out docs/BENCHMARKS.md \
         [--nets sand-quad sand-fast-quad] [--states packed collapse triaxial] \
         [--speed sand-fast sand-fast-patch sand-fast-quad sand-patch sand-quad] \
+        [--backends quadrature_fast] \
         [--parts fidelity poses cundall]
 """
 
@@ -68,7 +69,8 @@ def poses(nets: str, data: str) -> dict:
             "contacts": int(c.sum()), "net": scores(full), "quadrature": scores(alone)}
 
 
-def jobs(nets: list[str], states: list[str], speed: list[str], threads: int) -> dict:
+def jobs(nets: list[str], states: list[str], speed: list[str], backends: list[str],
+         threads: int) -> dict:
     """key -> (kind, arguments), in the order they run."""
     t = ["--threads", str(threads)]
     out = {f"fidelity/{n}/{s}": ("bench", ["fidelity", "--nets", n, "--state", s, *t])
@@ -76,6 +78,8 @@ def jobs(nets: list[str], states: list[str], speed: list[str], threads: int) -> 
     out.update({f"poses/{n}/{k}": ("poses", [n, d]) for n in nets for k, d in TEST_SETS.items()})
     out.update({f"cundall/{n}": ("bench", ["cundall", "--nets", n, "--steps", "100",
                                            "--repeats", "3", *t]) for n in speed})
+    out.update({f"cundall/{b}": ("bench", ["cundall", "--backend", b, "--steps", "100",
+                                           "--repeats", "3", *t]) for b in backends})
     return out
 
 
@@ -115,8 +119,10 @@ def render(results: dict, command: str) -> str:
                          f"{fmt(q['force_error'])} |")
     if cun:
         lines += ["", "Speed on the cached 2400-grain packing (`jaxdem bench cundall --nets NETS "
-                  "--steps 100 --repeats 3`, median, one after another in this run):", "",
-                  "| nets | Cundall | ratio to the first | contacts per grain |", "|---|---|---|---|"]
+                  "--steps 100 --repeats 3`, or `--backend BACKEND` for a contact model without "
+                  "nets; median, one after another in this run):", "",
+                  "| nets / backend | Cundall | ratio to the first | contacts per grain |",
+                  "|---|---|---|---|"]
         first = next(iter(cun.values()))["cundall"]
         for name, r in cun.items():
             lines.append(f"| {name} | {r['cundall']:.3g} | {r['cundall'] / first:.3f} | "
@@ -130,12 +136,15 @@ def main() -> int:
     ap.add_argument("--states", nargs="+", default=["packed", "collapse", "triaxial"])
     ap.add_argument("--speed", nargs="+", default=["sand-fast", "sand-fast-patch",
                                                    "sand-fast-quad", "sand-patch", "sand-quad"])
+    ap.add_argument("--backends", nargs="*", default=["quadrature_fast"],
+                    help="contact models without nets timed beside them")
     ap.add_argument("--parts", nargs="+", default=["fidelity", "poses", "cundall"],
                     choices=["fidelity", "poses", "cundall"], help="which measurements to run")
     add_results_args(ap)
     args = ap.parse_args()
     results = load_results(args.json)
-    for key, (kind, argv) in jobs(args.nets, args.states, args.speed, args.threads).items():
+    for key, (kind, argv) in jobs(args.nets, args.states, args.speed, args.backends,
+                                  args.threads).items():
         if key not in results and key.split("/")[0] in args.parts:
             results[key] = bench(*argv) if kind == "bench" else poses(*argv)
             print(key, json.dumps({k: v for k, v in results[key].items() if k != "bands"}),
