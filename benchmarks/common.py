@@ -94,3 +94,42 @@ def band_table(results: dict, head: tuple[str, str], label) -> list[str]:
         cells = [f"{fmt(b['force_error'], 2)} ({fmt(b['force_share'], 2)})" for b in r["bands"]]
         lines.append(f"| {label(r)} | " + " | ".join(cells) + " |")
     return lines + ["", "Cells: force error (force share)."]
+
+
+def jaxdem_bench(*args: str) -> dict:
+    """`jaxdem bench ARGS --json` in a fresh process: its result (a RuntimeError with the
+    command and the end of its stderr if it fails)."""
+    import shlex
+    import subprocess
+    import sys
+
+    cmd = ["-m", "jaxdem.cli", "bench", *args, "--json"]
+    out = subprocess.run([sys.executable, *cmd], capture_output=True, text=True)
+    if out.returncode:
+        raise RuntimeError(f"{shlex.join(cmd)} failed:\n{out.stderr[-3000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def keep(results: dict, key: str, make, path: Path, shown=lambda r: r) -> None:
+    """results[key] = make() unless present, printed (`shown` picks what) and saved to `path`
+    at once, so that an interrupted run resumes with the keys still missing."""
+    if key in results:
+        return
+    results[key] = make()
+    print(key, json.dumps(shown(results[key])), flush=True)
+    save_json(path, results)
+
+
+def audit_table(results) -> list[str]:
+    """Markdown rows of fidelity audits (`jaxdem bench fidelity` results), one per result:
+    nets, state, candidates, flag, volume and force errors, the force error of the grain pairs
+    and of the walls, and the normal error."""
+    lines = ["| nets | state | candidates | flag error | volume error | force error | "
+             "grain pairs / walls force error | normal error (deg) |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in results:
+        walls = fmt(r["pb"]["force_error"]) if "pb" in r else "–"
+        lines.append(f"| {r['nets']} | {r['state']} | {r['candidates']} | {r['flag_error']:.4f} | "
+                     f"{fmt(r['volume_error'])} | **{fmt(r['force_error'])}** | "
+                     f"{fmt(r['pp']['force_error'])} / {walls} | {fmt(r['normal_error_deg'], 2)} |")
+    return lines

@@ -11,28 +11,16 @@ an interrupted run resumes with the combinations still missing.
 from __future__ import annotations
 
 import argparse
-import json
-import shlex
-import subprocess
 import sys
 
-from common import (add_results_args, band_table, fmt, heading, load_results, save_json,
-                    write_results)
+from common import (add_results_args, audit_table, band_table, heading, jaxdem_bench, keep,
+                    load_results, write_results)
 
 MARK_BEGIN, MARK_END = "<!-- fidelity:start -->", "<!-- fidelity:end -->"
 STATES = {"packed": "the cached packing of 2400 grains at rest under the nets that made it",
           "settled": "that packing at rest under exact geometry (`jaxdem.scenes.settled`)",
           "collapse": "that packing flowing out of its opened box, 0.1 s after the gate opened",
           "triaxial": "the paper-size dense specimen sheared to 3 % axial strain"}
-
-
-def run(nets: str, state: str, threads: int) -> dict:
-    cmd = ["-m", "jaxdem.cli", "bench", "fidelity", "--nets", nets, "--state", state,
-           "--threads", str(threads), "--json"]
-    out = subprocess.run([sys.executable, *cmd], capture_output=True, text=True)
-    if out.returncode:
-        raise RuntimeError(f"{shlex.join(cmd)} failed:\n{out.stderr[-3000:]}")
-    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def render(results: dict, command: str) -> str:
@@ -45,14 +33,7 @@ def render(results: dict, command: str) -> str:
              "force-weighted mean angle. States:", ""]
     lines += [f"- {k}: {v}" for k, v in STATES.items() if any(r["state"] == k
                                                             for r in results.values())]
-    lines += ["", "| nets | state | candidates | flag error | volume error | force error | "
-                  "grain pairs / walls force error | normal error (deg) |",
-              "|---|---|---|---|---|---|---|---|"]
-    for r in results.values():
-        walls = fmt(r["pb"]["force_error"]) if "pb" in r else "–"
-        lines.append(f"| {r['nets']} | {r['state']} | {r['candidates']} | {r['flag_error']:.4f} | "
-                     f"{fmt(r['volume_error'])} | **{fmt(r['force_error'])}** | "
-                     f"{fmt(r['pp']['force_error'])} / {walls} | {fmt(r['normal_error_deg'], 2)} |")
+    lines += [""] + audit_table(results.values())
     lines += ["", "By overlap depth 2V/A in units of d_eq (the exact contact's, or the nets' where "
                   "only they see one); force share: the band's part of the exact force:", ""]
     lines += band_table(results, ("nets", "state"), lambda r: f"{r['nets']} | {r['state']}")
@@ -69,12 +50,9 @@ def main() -> int:
     results = load_results(args.json)
     for state in args.states:
         for nets in args.nets:
-            key = f"{nets}/{state}"
-            if key not in results:
-                results[key] = run(nets, state, args.threads)
-                print(json.dumps({k: v for k, v in results[key].items() if k != "bands"}),
-                      flush=True)
-                save_json(args.json, results)
+            keep(results, f"{nets}/{state}", lambda: jaxdem_bench(
+                "fidelity", "--nets", nets, "--state", state, "--threads", str(args.threads)),
+                args.json, lambda r: {k: v for k, v in r.items() if k != "bands"})
     write_results(args.out, results, render, MARK_BEGIN, MARK_END)
     return 0
 

@@ -16,24 +16,14 @@ docs/BENCHMARKS.md.
 from __future__ import annotations
 
 import argparse
-import json
-import shlex
-import subprocess
 import sys
 from pathlib import Path
 
-from common import add_results_args, band_table, fmt, heading, load_results, report, save_json
+from common import (add_results_args, audit_table, band_table, fmt, heading, jaxdem_bench, keep,
+                    load_results, report)
 
 MARK_BEGIN, MARK_END = "<!-- quad-nets:start -->", "<!-- quad-nets:end -->"
 TEST_SETS = {"paper": "data/sand400_pp_t1001", "shallow": "data/sand400_pp_shallow_t1002"}
-
-
-def bench(*args: str) -> dict:
-    cmd = ["-m", "jaxdem.cli", "bench", *args, "--json"]
-    out = subprocess.run([sys.executable, *cmd], capture_output=True, text=True)
-    if out.returncode:
-        raise RuntimeError(f"{shlex.join(cmd)} failed:\n{out.stderr[-3000:]}")
-    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def poses(nets: str, data: str) -> dict:
@@ -92,15 +82,7 @@ def render(results: dict, command: str) -> str:
         "K × K grid over the lens, and whose output is that estimate plus the MLP's "
         "(docs/PHYSICS.md §4, \"Quadrature features\"), beside a shipped classifier. Audited "
         "against manifold3d on dense states as in \"The nets against exact geometry on dense "
-        "states\" above.", "",
-        "| nets | state | candidates | flag error | volume error | force error | "
-        "grain pairs / walls force error | normal error (deg) |",
-        "|---|---|---|---|---|---|---|---|"]
-    for r in fid.values():
-        walls = fmt(r["pb"]["force_error"]) if "pb" in r else "–"
-        lines.append(f"| {r['nets']} | {r['state']} | {r['candidates']} | {r['flag_error']:.4f} | "
-                     f"{fmt(r['volume_error'])} | **{fmt(r['force_error'])}** | "
-                     f"{fmt(r['pp']['force_error'])} / {walls} | {fmt(r['normal_error_deg'], 2)} |")
+        "states\" above.", ""] + audit_table(fid.values())
     if fid:
         lines += ["", "By overlap depth (units of d_eq):", ""]
         lines += band_table(fid, ("nets", "state"), lambda r: f"{r['nets']} | {r['state']}")
@@ -145,11 +127,9 @@ def main() -> int:
     results = load_results(args.json)
     for key, (kind, argv) in jobs(args.nets, args.states, args.speed, args.backends,
                                   args.threads).items():
-        if key not in results and key.split("/")[0] in args.parts:
-            results[key] = bench(*argv) if kind == "bench" else poses(*argv)
-            print(key, json.dumps({k: v for k, v in results[key].items() if k != "bands"}),
-                  flush=True)
-            save_json(args.json, results)
+        if key.split("/")[0] in args.parts:
+            keep(results, key, lambda: jaxdem_bench(*argv) if kind == "bench" else poses(*argv),
+                 args.json, lambda r: {k: v for k, v in r.items() if k != "bands"})
     report(args.out, results, render, MARK_BEGIN, MARK_END)
     return 0
 

@@ -17,24 +17,14 @@ scored (`jaxdem.nets.training.evaluate`).
 from __future__ import annotations
 
 import argparse
-import json
-import shlex
 import subprocess
 import sys
 from pathlib import Path
 
-from common import (add_results_args, band_table, fmt, heading, load_results, save_json,
-                    write_results)
+from common import (add_results_args, band_table, fmt, heading, jaxdem_bench, keep, load_results,
+                    save_json, write_results)
 
 MARK_BEGIN, MARK_END = "<!-- quadrature:start -->", "<!-- quadrature:end -->"
-
-
-def bench(*args: str) -> dict:
-    cmd = ["-m", "jaxdem.cli", "bench", *args, "--json"]
-    out = subprocess.run([sys.executable, *cmd], capture_output=True, text=True)
-    if out.returncode:
-        raise RuntimeError(f"{shlex.join(cmd)} failed:\n{out.stderr[-3000:]}")
-    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 TEST_SET = ["--shape", "sand", "--kind", "pp", "--samples", "10000", "--seed", "1001"]
@@ -176,11 +166,8 @@ def main() -> int:
             print(f"paper/{backend}", results[f"paper/{backend}"]["mae_mean"], flush=True)
             save_json(args.json, results)
     for key, cmd in jobs(args.states, args.nets, args.threads, args.steps, args.repeats).items():
-        if key not in results:
-            results[key] = bench(*cmd)
-            print(key, json.dumps({k: v for k, v in results[key].items()
-                                   if k in ("force_error", "cundall", "energy_drift")}), flush=True)
-            save_json(args.json, results)
+        keep(results, key, lambda: jaxdem_bench(*cmd), args.json, lambda r: {
+            k: v for k, v in r.items() if k in ("force_error", "cundall", "energy_drift")})
     write_results(args.out, results, render, MARK_BEGIN, MARK_END)
     return 0
 
