@@ -151,3 +151,9 @@ def test_shipped_nets_accept_their_mesh_rebuilt_with_rounding_noise(rebuilt):
     with pytest.raises(ValueError, match="nets were trained for shape"):
         nets.check_shape(far)
     assert pretrained_for(far) is None and not nets.matches(far, far, 1.0)
+
+
+def test_nets_without_a_wall_model_say_that_walls_are_clipped():
+    nets = pretrained("sand-fast-quad")
+    with pytest.raises(ValueError, match="no 'pb' model .*clip walls exactly"):
+        nets.predict_plane(jnp.array([0.0, 0.0, 1.0]), jnp.array(0.4))

@@ -99,8 +99,9 @@ class ContactNets:
 
     def _net(self, kind: str) -> ContactNet:
         if kind not in self.nets:
-            raise ValueError(f"these nets hold no {kind!r} model (have {sorted(self.nets)}): "
-                             f"train one with `jaxdem train --kind {kind}`")
+            clipped = " (scenes clip walls exactly for nets without one)" if kind == "pb" else ""
+            raise ValueError(f"these nets hold no {kind!r} model (have {sorted(self.nets)}"
+                             f"{clipped}): train one with `jaxdem train --kind {kind}`")
         return self.nets[kind]
 
     def digest(self) -> str:
