@@ -222,24 +222,32 @@ def fidelity(nets: str = "sand", state: str = "settled", threads: int | None = N
     exact geometry on every candidate pair and wall row of one dense state (`state_scene`; n,
     d_eq, side: its packing's), by `jaxdem.nets.fidelity.compare`."""
     import jax
-    import numpy as np
-
-    from .nets.fidelity import compare, pair_candidates, wall_candidates
 
     threads = threads or len(os.sched_getaffinity(0))
     with jax.enable_x64(True):
         kw = dict(threads=threads, n=n, d_eq=d_eq, side=side)
         ref = state_scene(state, "exact", **kw)
         sim = state_scene(state, backend, nets=nets if backend == "neural" else None, **kw)
-        m, s = ref.model, ref.state
-        x, rb = np.asarray(s.x), np.asarray(m.r_bound)
-        cand = {"pp": pair_candidates(x, rb, np.asarray(ref.nbrs.idx), m.n)}
-        if "pb" in ref.rows:
-            cand["pb"] = wall_candidates(x, rb, np.asarray(s.walls.x), np.asarray(m.walls.normal),
-                                         np.asarray(s.walls.on))
-        out = compare(sim.rows, ref.rows, np.asarray(m.d_eq), cand)
+        out = against_exact(sim, ref)
     return {"state": state, "nets": nets if backend == "neural" else backend, "backend": backend,
-            "n": m.n, "t": float(s.t), **out}
+            **out}
+
+
+def against_exact(sim, ref) -> dict:
+    """`jaxdem.nets.fidelity.compare` of two Simulations of one scene at one state: `sim`'s
+    contact rows against those of `ref` (exact geometry) on every candidate pair and wall row
+    of the state; with the grain count and time."""
+    import numpy as np
+
+    from .nets.fidelity import compare, pair_candidates, wall_candidates
+
+    m, s = ref.model, ref.state
+    x, rb = np.asarray(s.x), np.asarray(m.r_bound)
+    cand = {"pp": pair_candidates(x, rb, np.asarray(ref.nbrs.idx), m.n)}
+    if "pb" in ref.rows:
+        cand["pb"] = wall_candidates(x, rb, np.asarray(s.walls.x), np.asarray(m.walls.normal),
+                                     np.asarray(s.walls.on))
+    return {"n": m.n, "t": float(s.t), **compare(sim.rows, ref.rows, np.asarray(m.d_eq), cand)}
 
 
 def tolerance(tols=(0.0, 0.01, 0.02, 0.05, 0.1, 0.2), state: str = "packed",

@@ -93,6 +93,25 @@ def _start_from(sim, run_dir: Path, cfg: dict) -> None:
     sim.restore(run_dir / "checkpoint")
 
 
+def at_rest(run_dir: str | Path, backend: str, nets=None, workers: int = 2):
+    """A Simulation of `backend` (exact: evaluated afresh every step) at the final state a
+    column-collapse run saved, its gate removed: the pile at rest, on which contact models are
+    audited against each other (`jaxdem.bench.against_exact`)."""
+    import json
+
+    run_dir = Path(run_dir)
+    if not (run_dir / "metrics.json").exists():
+        raise ValueError(f"{run_dir} holds no finished column collapse (no metrics.json): "
+                         "finish the run first, its final state is the pile at rest")
+    cfg = {**json.loads((run_dir / "progress.json").read_text())["config"], "tol": 0.0,
+           "workers": workers}
+    with jax.enable_x64(True):
+        sim, _ = packing.build(cfg, backend, nets)
+        sim.restore(run_dir / "checkpoint")
+        sim.remove_wall(GATE)
+    return sim
+
+
 def run(backend: str = "neural", preset: str = "quick", out: str | Path = "out/column_collapse",
         nets=None, seed: int = 0, log=print, progress: bool = False,
         **overrides) -> dict:

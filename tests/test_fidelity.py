@@ -174,3 +174,24 @@ def test_quadrature_regressor_cuts_the_patch_tiers_force_error_at_rest():
     patch, quad = fidelity(nets="sand-fast-patch", **kw), fidelity(nets="sand-fast-quad", **kw)
     assert quad["pp"]["force_error"] < min(0.12, 0.4 * patch["pp"]["force_error"])
     assert quad["pb"]["force_error"] < 1e-9 and quad["pb"]["missed"] == quad["pb"]["extra"] == 0
+
+
+def test_the_quadrature_nets_hold_a_pile_at_rest_within_a_tenth_of_exact_geometry():
+    """The 250-grain column at rest under exact geometry (a finished run kept in runs/),
+    restored under the fast quadrature tier and under exact geometry: on that one state the
+    nets' summed normal-force error is under 0.1 (0.065 when measured; `sand-fast` erred by
+    1.7 there) and their walls, clipped exactly, agree with the reference's."""
+    from pathlib import Path
+
+    import scenarios  # noqa: F401
+    from jaxdem.bench import against_exact
+    from scenarios.column_collapse import at_rest
+
+    run = Path(__file__).resolve().parents[1] / "runs" / "collapse_column_exact"
+    with jax.enable_x64(True):
+        m = against_exact(at_rest(run, "neural", "sand-fast-quad"), at_rest(run, "exact"))
+    assert m["n"] == 250 and m["t"] > 6.0 and m["contacts"] > 500
+    assert m["force_error"] < 0.1 and m["pp"]["force_error"] < 0.15
+    assert m["pb"]["force_error"] < 1e-9
+    with pytest.raises(ValueError, match="no finished column collapse"):
+        at_rest(run.parent / "no_such_run", "exact")
