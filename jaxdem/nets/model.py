@@ -71,10 +71,10 @@ class ContactNet(nnx.Module):
     adds the k x k patch of radial overlaps to the regressor's features
     (`features.radial_overlaps`, with `patch_steps` fixed-point steps). pp `quad` (a
     `quadrature.Rays`, with the rho tables `quad_tables` at its resolution) adds the ray
-    quadrature's estimate of the targets (`quadrature.estimate`) and makes the regressor learn only its error: output = estimate +
-    MLP. The classifier sees the base features alone: it
-    runs on every candidate, and the rays are worth their cost only on the contacts whose
-    geometry the regressor resolves."""
+    quadrature's estimate of the targets (`quadrature.estimate`), and the regressor learns only
+    its error: output = estimate + MLP. The classifier sees the base features alone: it runs on
+    every candidate, and the rays are worth their cost only on the contacts whose geometry the
+    regressor resolves."""
 
     def __init__(self, kind: str, cls: NetConfig, reg: NetConfig, rngs: nnx.Rngs,
                  table, table_b=None, patch: int = 0, patch_steps: int = PATCH_STEPS,
