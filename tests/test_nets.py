@@ -178,6 +178,8 @@ def test_quadrature_nets_learn_the_error_of_the_quadrature_estimate(data, tmp_pa
     np.testing.assert_allclose(np.asarray(got["area"]), np.asarray(f["area"]), rtol=1e-5, atol=1e-9)
     true_v = test.outputs["volume"][c][:300]
     assert np.abs(np.asarray(got["volume"]) - true_v).sum() / true_v.sum() < 0.1
+    # the MLP has learned part of the estimate's error already (0.046 against 0.050 when measured)
+    assert evaluate(net, test)["mae_mean"] < 0.95 * evaluate(zero, test)["mae_mean"]
     ContactNets(s, {"pp": net}, {}).save(tmp_path / "nets")
     meta = json.loads((tmp_path / "nets" / "meta.json").read_text())
     assert meta["kinds"]["pp"]["quad"]["fine"] == 6
