@@ -7,8 +7,8 @@ other sand tiers, one after another in this run; each bench in a fresh process, 
 docs/BENCHMARKS.md.
 
     python benchmarks/quad_nets.py --json out/quad_nets.json --out docs/BENCHMARKS.md \
-        [--nets sand-quad sand-fast-quad] [--states packed collapse triaxial] \
-        [--speed sand-fast sand-fast-patch sand-fast-quad sand-patch sand-quad] \
+        [--nets sand-quad sand-fast-quad] [--states packed settled collapse triaxial] \
+        [--speed sand-fast sand sand-fast-patch sand-fast-quad sand-patch sand-quad] \
         [--backends quadrature_fast] \
         [--parts fidelity poses cundall]
 """
@@ -28,7 +28,7 @@ TEST_SETS = {"paper": "data/sand400_pp_t1001", "shallow": "data/sand400_pp_shall
 
 def poses(nets: str, data: str) -> dict:
     """The pp nets on a dataset's poses, and their quadrature estimate alone (the MLP's output
-    zero): accuracy of the nets' classifier, and on the true contacts mean MAE (the paper's
+    zero): accuracy of the nets' contact verdict (classifier or rays), and on the true contacts mean MAE (the paper's
     Fig. 14 measure), volume error and force error (F ~ V A)."""
     import jax
     import jax.numpy as jnp
@@ -80,7 +80,8 @@ def render(results: dict, command: str) -> str:
     lines = heading(MARK_BEGIN, "## Nets that correct the ray quadrature", command) + [
         "Regressors whose features include the ray quadrature's estimate of their targets on a "
         "K × K grid over the lens, and whose output is that estimate plus the MLP's "
-        "(docs/PHYSICS.md §4, \"Quadrature features\"), beside a shipped classifier. Audited "
+        "(docs/PHYSICS.md §4, \"Quadrature features\"): `sand-quad` lets the rays decide "
+        "contact, `sand-fast-quad` keeps the `sand-fast` classifier. Audited "
         "against manifold3d on dense states as in \"The nets against exact geometry on dense "
         "states\" above.", ""] + audit_table(fid.values())
     if fid:
@@ -88,7 +89,8 @@ def render(results: dict, command: str) -> str:
         lines += band_table(fid, ("nets", "state"), lambda r: f"{r['nets']} | {r['state']}")
     if pos:
         lines += ["", "On held-out poses (`" + "`, `".join(TEST_SETS.values()) + "`): the "
-                  "classifier's accuracy on all poses; on the true contacts the mean MAE of V, "
+                  "accuracy of the nets' contact verdict on all poses (the classifier's, or the rays' for nets "
+                  "that detect by rays); on the true contacts the mean MAE of V, "
                   "A, point and normal, and the summed volume and force errors, of the nets and "
                   "of their quadrature estimate alone (the MLP's output zero):", "",
                   "| nets | poses | accuracy | mean MAE: nets / quadrature | volume error: nets / "
@@ -115,8 +117,8 @@ def render(results: dict, command: str) -> str:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--nets", nargs="+", default=["sand-quad", "sand-fast-quad"])
-    ap.add_argument("--states", nargs="+", default=["packed", "collapse", "triaxial"])
-    ap.add_argument("--speed", nargs="+", default=["sand-fast", "sand-fast-patch",
+    ap.add_argument("--states", nargs="+", default=["packed", "settled", "collapse", "triaxial"])
+    ap.add_argument("--speed", nargs="+", default=["sand-fast", "sand", "sand-fast-patch",
                                                    "sand-fast-quad", "sand-patch", "sand-quad"])
     ap.add_argument("--backends", nargs="*", default=["quadrature_fast"],
                     help="contact models without nets timed beside them")

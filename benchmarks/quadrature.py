@@ -85,8 +85,7 @@ def jobs(states: list[str], nets: list[str], threads: int, steps: int, repeats: 
     out["cundall/quadrature_fast"] = ["cundall", "--backend", "quadrature_fast", *timing]
     out.update({f"cundall/{n}": ["cundall", "--nets", n, *timing] for n in nets})
     for contact in ("quadrature", "regressor", "potential"):
-        out[f"energy/{contact}"] = ["energy", "--contact", contact, "--side", "2",
-                                    "--steps", "6000"]
+        out[f"energy/{contact}"] = ["energy", "--contact", contact, "--steps", "6000"]
     return out
 
 
@@ -139,8 +138,8 @@ def render(results: dict, command: str) -> str:
                          f"{r['mae']['volume']:.2e} / {r['mae']['area']:.2e} | "
                          f"{r['volume_error']:.3f} | {r['force_error']:.3f} |")
     if ene:
-        lines += ["", "Energy in the undamped, frictionless collision of 8 grains (`jaxdem bench "
-                      "energy --side 2 --steps 6000`: the grains meet and part):", "",
+        lines += ["", "Energy in the undamped, frictionless collision of 27 grains (`jaxdem bench "
+                      "energy --steps 6000`: the grains meet and part):", "",
                   "| contact model | energy drift | largest deviation on the way |",
                   "|---|---|---|"]
         for name, r in ene.items():

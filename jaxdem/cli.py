@@ -123,6 +123,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="--quad: C x C coarse rays that find the lens")
     t.add_argument("--quad-newton", type=int, default=1, metavar="N",
                    help="--quad: Newton steps for where each ray enters the other grain")
+    t.add_argument("--detect", choices=["classifier", "rays"], default="classifier",
+                   help="--quad: what decides contact in a run: the classifier, or the "
+                        "quadrature's rays (an overlap where they find one; ten times fewer wrong "
+                        "flags at rest)")
     t.add_argument("--keep-classifier", action="store_true",
                    help="train the regressor alone and keep the classifier of the nets already "
                         "in --out (e.g. a copy of shipped nets): the patch is the regressor's")

@@ -29,6 +29,7 @@ def cmd_train(args: argparse.Namespace) -> int:
                       patience=args.patience, seed=args.seed, huber_delta=args.huber_delta,
                       relative_floor=args.relative_floor, patch=args.patch, quad=args.quad,
                       quad_coarse=args.quad_coarse, quad_newton=args.quad_newton,
+                      detect=args.detect,
                       **({} if args.patch_steps is None else {"patch_steps": args.patch_steps}),
                       cls=NetConfig(args.cls_width, args.cls_depth, args.activation),
                       reg=NetConfig(reg_w, args.reg_depth, args.activation),

@@ -8,6 +8,7 @@ import pytest
 
 from jaxdem.quaternions import quat_to_matrix
 from jaxdem.engine import Scene, Simulation, SimulationError, critical_dt
+from jaxdem.nets import pretrained
 from jaxdem.shapes import sand
 
 D = 0.01  # m
@@ -190,12 +191,13 @@ def test_restart_equals_the_uninterrupted_run(tmp_path):
 # 14-30 s to settle: every test on it is marked slow, so `make test-fast` never builds it
 @pytest.fixture(scope="module")
 def settled_grain():
-    """A sand grain (shipped neural nets) settled on a plane under gravity, with damping."""
+    """A sand grain settled on a plane under gravity, with damping, on the `sand` nets' wall
+    model (the default nets clip walls exactly)."""
     with jax.enable_x64(True):
         sc = Scene(damping=0.7, kt=1e9)
         sc.add_particles(sand(400), D, [[0, 0, 0.43 * D]])
         sc.add_wall((0, 0, 0), (0, 0, 1))
-        sim = Simulation(sc, dt=1e-5)
+        sim = Simulation(sc, dt=1e-5, nets=pretrained("sand"))
         assert sim.model.pb_backend == "neural" and sim.model.pp_backend is None
         sim.run(30_000, chunk=10_000)
         return sim
@@ -219,7 +221,7 @@ def test_grain_on_a_gentle_incline_holds(settled_grain):
     sc = Scene(damping=0.0, kt=1e9, mu=0.3, gravity=(9.81 * np.sin(th), 0, -9.81 * np.cos(th)))
     sc.add_particles(sand(400), D, np.asarray(settled_grain.state.x), np.asarray(settled_grain.state.q))
     sc.add_wall((0, 0, 0), (0, 0, 1))
-    sim = Simulation(sc, dt=1e-5)
+    sim = Simulation(sc, dt=1e-5, nets=pretrained("sand"))
     sim.state = settled_grain.state
     sim.run(20_000, chunk=10_000)  # 0.2 s
     assert abs(float(sim.state.x[0, 0] - settled_grain.state.x[0, 0])) < 1e-2 * D
@@ -239,7 +241,7 @@ def test_friction_can_be_set_per_wall(settled_grain):
                          np.asarray(settled_grain.state.q))
         sc.add_wall((0, 0, 0), (0, 0, 1))
         sc.add_wall((-0.5, 0, 0), (1, 0, 0))
-        sim = Simulation(sc, dt=1e-5)  # the settled pose, at rest, springs unloaded
+        sim = Simulation(sc, dt=1e-5, nets=pretrained("sand"))  # the settled pose, at rest
         sim.run(10_000, chunk=10_000)
         moved.append(float(sim.state.x[0, 0] - settled_grain.state.x[0, 0]) / D)
     assert moved[0] == pytest.approx(0.43, rel=0.1) and abs(moved[1]) < 1e-2

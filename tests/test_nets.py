@@ -11,6 +11,7 @@ from flax import nnx
 from jaxdem.cli import main
 from jaxdem.data import concat_datasets, generate_dataset, load_dataset
 from jaxdem.nets import ContactNets, NetConfig, TrainConfig, evaluate, train
+from jaxdem.nets.model import ContactNet
 from jaxdem.nets.features import (MeshGeometry, cube_directions, direction_table, lookup,
                                   pair_features, plane_features, radial_hit)
 from jaxdem.quaternions import quat_to_matrix
@@ -126,6 +127,33 @@ def _neural_backend_adds_the_patch_on_contacts_only(net, inputs: np.ndarray) -> 
                                np.asarray(full["volume"])[np.asarray(src)[rows]], rtol=1e-5, atol=1e-9)
 
 
+def _rays_decide_contact(net, inputs: np.ndarray) -> None:
+    """The same net detecting by rays (`detect="rays"`): the backend flags exactly the poses
+    its rays find overlapping, with the volumes the net predicts there, and none is unsure."""
+    from flax import nnx
+
+    from jaxdem.contact.neural import pair_kind
+
+    rays = nnx.clone(net)
+    rays.detect = "rays"
+    x = jnp.asarray(inputs, jnp.float32)
+    n = len(inputs)
+    gdef, params = nnx.split(rays)
+    zero, ident = jnp.zeros((n, 3)), jnp.tile(jnp.array([1.0, 0.0, 0.0, 0.0]), (n, 1))
+    out, src, live, unsure, _, nk = pair_kind(gdef, params, zero, ident, x[:, :3], x[:, 3:],
+                                              jnp.ones(n), jnp.ones(n, bool), jnp.zeros(n, bool),
+                                              (n, n))
+    full = rays.predict(rays.features(x))
+    flag = np.asarray(full["flag"]) > 0.5
+    rows = np.asarray(out["flag"])
+    assert not np.asarray(unsure).any() and int(nk) >= flag.sum() > 0
+    np.testing.assert_array_equal(np.sort(np.asarray(src)[rows]), np.nonzero(flag)[0])
+    np.testing.assert_allclose(np.asarray(out["volume"])[rows],
+                               np.asarray(full["volume"])[np.asarray(src)[rows]], rtol=1e-5, atol=1e-9)
+    est = np.asarray(rays.baseline(rays.features(x)))[:, 0]
+    assert np.all(est[flag] > 0)  # no contact where the rays find no overlap
+
+
 @pytest.mark.slow
 def test_patch_nets_train_save_and_load_with_their_patch(data, tmp_path):
     """`jaxdem train --patch K`: pp nets on the centre line's features and a K x K patch of
@@ -164,6 +192,7 @@ def test_quadrature_nets_learn_the_error_of_the_quadrature_estimate(data, tmp_pa
     assert net.regressor.x_mean[...].shape == (22 + 8,) and net.classifier.x_mean[...].shape == (22,)
     assert evaluate(net, test)["accuracy"] > 90
     _neural_backend_adds_the_patch_on_contacts_only(net, test.inputs[:200])
+    _rays_decide_contact(net, test.inputs[:200])
     c = test.outputs["flag"].astype(bool)
     x = jnp.asarray(test.inputs[c][:300], jnp.float32)
     zero = nnx.clone(net)
@@ -184,7 +213,14 @@ def test_quadrature_nets_learn_the_error_of_the_quadrature_estimate(data, tmp_pa
     meta = json.loads((tmp_path / "nets" / "meta.json").read_text())
     assert meta["kinds"]["pp"]["quad"]["fine"] == 6
     back = ContactNets.load(tmp_path / "nets").nets["pp"]
-    assert back.quad == net.quad
+    assert back.quad == net.quad and back.detect == "classifier"
+    rays = nnx.clone(net)
+    rays.detect = "rays"
+    ContactNets(s, {"pp": rays}, {}).save(tmp_path / "rays")
+    assert ContactNets.load(tmp_path / "rays").nets["pp"].detect == "rays"
+    with pytest.raises(ValueError, match="detect='rays'"):
+        ContactNet("pp", NetConfig(8, 1), NetConfig(8, 1), nnx.Rngs(0), np.zeros((6, 5, 5, 3)),
+                   detect="rays")
     a, b = net.predict(net.features(x)), back.predict(back.features(x))
     for k in a:
         np.testing.assert_array_equal(np.asarray(a[k]), np.asarray(b[k]))

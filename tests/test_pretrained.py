@@ -135,7 +135,10 @@ def test_nets_directory_layout():
 def test_shipped_nets_are_found_by_shape():
     from jaxdem.nets.bundle import pretrained_for
 
-    assert [pretrained_for(make()) for make in SHAPES.values()] == ["sphere", "sand", "bolt"] + ["sand"] * 6
+    # a sand grain gets the nets shipped as its default: the accurate quadrature tier
+    assert [pretrained_for(make()) for make in SHAPES.values()] == \
+        ["sphere", "sand-quad", "bolt"] + ["sand-quad"] * 6
+    assert [n for n in available_pretrained() if pretrained(n).meta.get("default")] == ["sand-quad"]
     assert pretrained_for(sand(400, seed=1)) is None  # another grain: no nets
 
 

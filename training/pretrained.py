@@ -66,16 +66,21 @@ PATCHED = {
         "--reg-width", "64", "--reg-depth", "3", "--huber-delta", "0.1",
         "--relative-floor", "0.003", "--patch", "7", "--patch-steps", "1"]),
     # regressors that correct the ray quadrature's estimate (docs/PHYSICS.md §4, "Quadrature
-    # features") instead of reading a patch, without a wall model: walls clipped exactly
+    # features") instead of reading a patch, without a wall model: walls clipped exactly; the
+    # accurate one lets the rays decide contact (as fast as its classifier, ten times fewer
+    # wrong flags at rest), the fast one keeps the smaller classifier (22 % faster)
     "sand-quad": ("sand", None, [
-        "--epochs", "40", "--batch-size", "512", "--lr", "2e-3", "--patience", "10",
+        "--epochs", "80", "--batch-size", "512", "--lr", "2e-3", "--patience", "10",
         "--reg-width", "128", "--huber-delta", "0.1", "--relative-floor", "0.003",
-        "--quad", "12", "--quad-coarse", "7", "--quad-newton", "1"]),
+        "--quad", "12", "--quad-coarse", "7", "--quad-newton", "1", "--detect", "rays"]),
     "sand-fast-quad": ("sand-fast", None, [
-        "--epochs", "40", "--batch-size", "512", "--lr", "3e-3", "--patience", "10",
+        "--epochs", "80", "--batch-size", "512", "--lr", "3e-3", "--patience", "10",
         "--reg-width", "64", "--reg-depth", "3", "--huber-delta", "0.1",
         "--relative-floor", "0.003", "--quad", "8", "--quad-coarse", "7", "--quad-newton", "1"])}
 SHALLOW = {"pp_shallow_s3": (3, 300_000), "pp_shallow_t1002": (1002, 50_000)}
+# the nets a scene of their mesh gets when it names none (meta.json "default"): the accurate
+# quadrature tier for sand (force error within 5 % of exact geometry on dense states)
+DEFAULT = {"sand-quad"}
 
 
 def data_dir(name: str, part: str) -> Path:
@@ -169,6 +174,9 @@ def ship(name: str, nets: Path, report: dict, steps: dict) -> dict:
     for kind in report:
         report[kind].pop("plot", None)
     meta["test_metrics"] = report
+    meta.pop("default", None)
+    if name in DEFAULT:
+        meta["default"] = True
     meta["recipe"] = {"script": f"python training/pretrained.py {name}",
                       "steps": {k: {"command": v["command"], "seconds": v["seconds"]}
                                 for k, v in steps.items()}}

@@ -71,16 +71,24 @@ def pair_kind(graphdef, params, x_a: Array, q_a: Array, x_b: Array, q_b: Array, 
     (world-frame fields, source slot of each row, live rows, low-confidence rows, candidates
     counted, contacts counted). Pairs in `sure` are contacts whatever the classifier says (inner
     spheres overlap); pairs whose verdict max(p, 1 - p) is below `confidence` are kept in the
-    buffer too and flagged, for the exact fallback to decide."""
+    buffer too and flagged, for the exact fallback to decide. Nets that detect by rays
+    (`ContactNet.detect`) keep the candidates the quadrature's coarse pass finds near overlap
+    instead; none is unsure."""
     net = nnx.merge(graphdef, params)
     at_c, live_c, pose = candidate_poses(x_a, q_a, x_b, q_b, d_a, mask, caps[0],
                                          net.table_a[...].dtype)
-    feats = net.features(pose, patch=False)
-    log_p = net.log_probs(feats)[..., 1]
-    unsure = live_c & (jnp.abs(jnp.exp(log_p) - 0.5) < confidence - 0.5)
-    contact = live_c & ((log_p > jnp.log(0.5)) | sure[at_c] | unsure)
-    _, at_k, live_k = compact(contact, caps[1])
-    pred = net.regress(net.with_patch(pose[at_k], feats[at_k]))
+    if net.detect == "rays":  # the quadrature's coarse pass decides, on every candidate
+        unsure = jnp.zeros_like(live_c)
+        contact = live_c & (net.near(pose) | sure[at_c])
+        _, at_k, live_k = compact(contact, caps[1])
+        pred = net.regress(net.features(pose[at_k]))
+    else:
+        feats = net.features(pose, patch=False)
+        log_p = net.log_probs(feats)[..., 1]
+        unsure = live_c & (jnp.abs(jnp.exp(log_p) - 0.5) < confidence - 0.5)
+        contact = live_c & ((log_p > jnp.log(0.5)) | sure[at_c] | unsure)
+        _, at_k, live_k = compact(contact, caps[1])
+        pred = net.regress(net.with_patch(pose[at_k], feats[at_k]))
     src = at_c[at_k]
     out = {k: v.astype(x_a.dtype) for k, v in
            world_fields(pred, x_a[src], quat_to_matrix(q_a[src]), d_a[src]).items()}

@@ -264,13 +264,15 @@ def estimate(pose: Array, table_a: Array, table_b: Array, rays: Rays) -> Array:
     """(M, 8) the quadrature's contact fields of poses (M, 7) in the contact regressors' target
     layout (`jaxdem.nets.model.TARGETS["pp"]`): sqrt V, sqrt A, the foot of the line of action
     nearest A's centroid (3) and the normal (3); zeros of V, A and normal where it finds no
-    overlap. Nets that read it as features learn only its error (`ContactNet`, `quad`)."""
+    overlap, or where its coarse pass finds none near (as the backend, which never resolves
+    those). Nets that read it as features learn only its error (`ContactNet`, `quad`)."""
     rot = quat_to_matrix(pose[:, 3:7] / jnp.linalg.norm(pose[:, 3:7], axis=-1, keepdims=True))
-    centre, half, _ = lens(pose[:, :3], rot, table_a, table_b, rays)
+    centre, half, close = lens(pose[:, :3], rot, table_a, table_b, rays)
     f = fields(pose, centre, half, table_a, table_b, rays)
     n = f["normal"]
     foot = f["point"] - jnp.sum(f["point"] * n, -1, keepdims=True) * n
-    return jnp.concatenate([_sqrt(f["volume"])[:, None], _sqrt(f["area"])[:, None], foot, n], -1)
+    sv, sa = (jnp.where(close, _sqrt(f[k]), 0.0)[:, None] for k in ("volume", "area"))
+    return jnp.concatenate([sv, sa, foot, jnp.where(close[:, None], n, 0.0)], -1)
 
 
 def _sqrt(v: Array) -> Array:

@@ -175,7 +175,8 @@ class ContactNets:
                 abstract = nnx.eval_shape(lambda: ContactNet(kind, c, r, nnx.Rngs(0), blank, blank_b,
                                                              cfg.get("patch", 0),
                                                              cfg.get("patch_steps", PATCH_STEPS),
-                                                             quad, rho))
+                                                             quad, rho,
+                                                             cfg.get("detect", "classifier")))
             gdef, state = nnx.split(abstract)
             nets[kind] = nnx.merge(gdef, io.restore(path / kind, state))
         out = cls(stored, nets, meta, stored_b, float(meta.get("scale_b", 1.0)))
@@ -201,15 +202,17 @@ def _shipped_shapes(name: str) -> tuple[dict[str, Any], Shape, Shape]:
 
 
 def pretrained_for(shape: Shape) -> str | None:
-    """Name of the shipped regressor nets trained for this mesh (`Shape.same_mesh`), if any;
-    potential nets are chosen by name."""
+    """Name of the shipped regressor nets a scene of this mesh (`Shape.same_mesh`) gets when it
+    names none: the ones shipped as its default (meta.json "default"), else the first by name;
+    None if no shipped nets fit. Potential nets are chosen by name."""
+    fits = []
     for name in available_pretrained():
         meta, a, _ = _shipped_shapes(name)
         if not meta.get("shape_b_hash") and meta.get("scale_b", 1.0) == 1.0 \
                 and meta["kinds"].get("pp", {}).get("net") != "potential" \
                 and a.same_mesh(shape):  # potential nets by name only
-            return name
-    return None
+            fits.append((not meta.get("default", False), name))
+    return min(fits)[1] if fits else None
 
 
 def pretrained_pair(shape_a: Shape, shape_b: Shape, scale_b: float) -> tuple[str, bool] | None:
@@ -260,7 +263,7 @@ def _quad_cfg(net) -> dict:
     """meta.json entries of a net's quadrature features (none without them)."""
     if net.quad is None:
         return {}
-    return {"quad": asdict(net.quad), "quad_tables": [
+    return {"quad": asdict(net.quad), "detect": net.detect, "quad_tables": [
         list(net.rho_a[...].shape), None if net.rho_b is None else list(net.rho_b[...].shape)]}
 
 

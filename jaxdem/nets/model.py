@@ -18,6 +18,7 @@ from flax import nnx
 
 from ..contact import quadrature  # module, not names: it imports this package's features
 from ..numerics import safe_unit
+from ..quaternions import quat_to_matrix
 from .features import (N_FEATURES, PATCH_STEPS, n_features, pair_features, patch_features,
                        plane_features)
 
@@ -27,6 +28,7 @@ TARGETS = {"pp": ["sqrt_volume", "sqrt_area", "point_x", "point_y", "point_z",
                   "normal_x", "normal_y", "normal_z"],
            "pb": ["sqrt_volume", "sqrt_area", "point_x", "point_y", "point_z"]}
 QUAD_FEATURES = len(TARGETS["pp"])  # the quadrature estimate, in the targets' layout
+DETECT = ("classifier", "rays")  # what decides contact: the classifier, or the quadrature's rays
 
 
 @dataclass(frozen=True)
@@ -74,11 +76,14 @@ class ContactNet(nnx.Module):
     quadrature's estimate of the targets (`quadrature.estimate`), and the regressor learns only
     its error: output = estimate + MLP. The classifier sees the base features alone: it runs on
     every candidate, and the rays are worth their cost only on the contacts whose geometry the
-    regressor resolves."""
+    regressor resolves. `detect` "rays" (quad nets only) lets the quadrature decide contact
+    instead of the classifier: a pair is a contact where its rays find an overlap, the
+    quadrature's verdict, ten times fewer wrong flags at rest than a classifier's."""
 
     def __init__(self, kind: str, cls: NetConfig, reg: NetConfig, rngs: nnx.Rngs,
                  table, table_b=None, patch: int = 0, patch_steps: int = PATCH_STEPS,
-                 quad: quadrature.Rays | None = None, quad_tables: tuple | None = None):
+                 quad: quadrature.Rays | None = None, quad_tables: tuple | None = None,
+                 detect: str = "classifier"):
         if kind not in N_FEATURES:
             raise ValueError(f"unknown kind {kind!r}: use 'pp' or 'pb'")
         if patch < 0 or (patch and kind != "pp"):
@@ -87,8 +92,11 @@ class ContactNet(nnx.Module):
         if quad is not None and (kind != "pp" or quad_tables is None):
             raise ValueError("quad: the quadrature estimate is a pp feature and needs the rho "
                              "tables of both shapes at its resolution (quad_tables)")
+        if detect not in DETECT or (detect == "rays" and quad is None):
+            raise ValueError(f"detect={detect!r}: use 'classifier', or 'rays' for nets with "
+                             "quadrature features (quad)")
         self.kind, self.patch, self.patch_steps = kind, int(patch), int(patch_steps)
-        self.quad = quad
+        self.quad, self.detect = quad, detect
         self.table_a = nnx.Variable(jnp.asarray(table, jnp.float32))
         self.table_b = None if table_b is None else nnx.Variable(jnp.asarray(table_b, jnp.float32))
         ta, tb = quad_tables if quad is not None else (None, None)
@@ -127,6 +135,15 @@ class ContactNet(nnx.Module):
             return jnp.zeros(feats.shape[:-1] + (len(TARGETS[self.kind]),), feats.dtype)
         return feats[..., -QUAD_FEATURES:]
 
+    def near(self, pose: jax.Array) -> jax.Array:
+        """Whether the quadrature's coarse pass finds each pose (M, 7) near overlap: the
+        candidates whose fine pass may find a contact (`detect` "rays")."""
+        rho_b = self.rho_a[...] if self.rho_b is None else self.rho_b[...]
+        q = pose[:, 3:7] / jnp.linalg.norm(pose[:, 3:7], axis=-1, keepdims=True)
+        _, _, close = quadrature.chunked(lambda p, r: quadrature.lens(
+            p, r, self.rho_a[...], rho_b, self.quad), pose[:, :3], quat_to_matrix(q))
+        return close
+
     def _table_b(self) -> jax.Array | None:
         return None if self.table_b is None else self.table_b[...]
 
@@ -138,6 +155,8 @@ class ContactNet(nnx.Module):
         """Contact fields in the unit frame (same names as the exact geometry), without the
         classifier: for rows already classified as contacts."""
         y = self.regressor(feats) + self.baseline(feats)
+        if self.detect == "rays":  # no overlap where the rays find none
+            y = y.at[..., 0].set(jnp.where(self.baseline(feats)[..., 0] > 0, y[..., 0], 0.0))
         out = {"volume": jnp.square(jnp.maximum(y[..., 0], 0.0)),
                "area": jnp.square(jnp.maximum(y[..., 1], 0.0)), "point": y[..., 2:5]}
         if self.kind == "pp":
@@ -148,8 +167,14 @@ class ContactNet(nnx.Module):
         return out
 
     def predict(self, feats: jax.Array) -> dict[str, jax.Array]:
-        """Contact probability ("flag") and fields in the unit frame."""
-        return {"flag": jnp.exp(self.log_probs(feats)[..., 1]), **self.regress(feats)}
+        """Contact probability ("flag": the classifier's, or 1 where the rays find an overlap)
+        and fields in the unit frame."""
+        out = self.regress(feats)
+        if self.detect == "rays":
+            flag = (out["volume"] > 0).astype(feats.dtype)
+        else:
+            flag = jnp.exp(self.log_probs(feats)[..., 1])
+        return {"flag": flag, **out}
 
 
 def default_configs(kind: str) -> tuple[NetConfig, NetConfig]:

@@ -56,6 +56,7 @@ class TrainConfig:
     # corrects (0: none); quad_coarse rays a side find the lens, quad_newton steps enter B
     quad_coarse: int = 7
     quad_newton: int = 1
+    detect: str = "classifier"  # what decides contact in a run ("rays": the quadrature)
 
     def rays(self) -> quadrature.Rays | None:
         """The quadrature resolution of the `quad` features, or None."""
@@ -140,7 +141,8 @@ def train(ds: Dataset, cfg: TrainConfig = TrainConfig(), ckpt: str | Path | None
     net = ContactNet(kind, cls_cfg, reg_cfg, nnx.Rngs(cfg.seed),
                      *pair_table(shape, ds.shape_b, ds.scale_b), patch=cfg.patch,
                      patch_steps=cfg.patch_steps, quad=cfg.rays(),
-                     quad_tables=pair_rho_tables(shape, ds.shape_b, ds.scale_b, cfg.rays()))
+                     quad_tables=pair_rho_tables(shape, ds.shape_b, ds.scale_b, cfg.rays()),
+                     detect=cfg.detect)
     f, lab, y = features_targets(ds, net)
     tr, va = split_indices(len(f), cfg.holdout, cfg.seed)
     trc, vac = tr[lab[tr] == 1], va[lab[va] == 1]

@@ -56,12 +56,14 @@ def _rain_spheres(n: int, d: float, side: float, rng: np.random.Generator, log) 
 
 def _settle_grains(x: np.ndarray, q: np.ndarray, d_eq: float, side: float, log) -> tuple:
     """Grains at x, q (the spheres' centres: touching spheres make overlapping grains, within
-    the nets' range) relaxed and settled under gravity with the shipped neural nets."""
+    the nets' range) relaxed and settled under gravity with the shipped `sand` nets (the
+    paper's tier: the cached packing is the one every benchmark state starts from)."""
     from ..engine import Simulation
+    from ..nets import pretrained
 
     sc = _box_scene(side, 10 * side)
     sc.add_particles(sand(400), d_eq, x, q)
-    sim = Simulation(sc, dt=1e-5)
+    sim = Simulation(sc, dt=1e-5, nets=pretrained("sand"))
     for _ in range(10):
         out = sim.run(1000, chunk=1000, log=log)
         log(f"grains: t = {float(sim.state.t):.3f} s, max speed {out['max_speed'][-1]:.2e} m/s, "

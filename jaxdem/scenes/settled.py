@@ -46,6 +46,22 @@ def default_folder(n: int = 2400, d_eq: float = 0.01, side: float = 0.1, dt: flo
     return cache_dir() / f"settled_{hashlib.sha1(key.encode()).hexdigest()[:12]}"
 
 
+# the settled state as made in legs for the benchmarks (2400 grains, 1 cm, 0.1 m box, 1e-5 s),
+# kept in the repository: a clone has it without the hours of exact geometry
+KEPT = Path(__file__).resolve().parents[2] / "runs" / "settled_packing"
+
+
+def _made_folder(n: int, d_eq: float, side: float, dt: float) -> Path:
+    """`default_folder`, or the repository's kept state (`KEPT`) where the cache does not hold
+    this state made and the kept one is of the same key."""
+    folder = default_folder(n, d_eq, side, dt)
+    kept = _progress(KEPT)
+    if not _progress(folder)["done"] and kept["done"] and \
+            kept.get("key") == settled_key(n, d_eq, side, dt):
+        return KEPT
+    return folder
+
+
 def _simulation(backend: str, n: int, vertices: int, threads: int, dt: float, nets,
                 d_eq: float, side: float, tolerance: float, fallback="exact"):
     return packed_simulation(backend, n, vertices, threads, dt=dt, nets=nets, d_eq=d_eq,
@@ -130,7 +146,7 @@ def settled_simulation(backend: str, n: int = 2400, vertices: int = 400, threads
                        tolerance: float = 0.0, folder: str | Path | None = None, log=print):
     """A Simulation of `backend` at the settled state (positions, velocities and springs); made
     first, in legs, if its folder (default `default_folder`) does not hold it at rest."""
-    folder = Path(folder) if folder else default_folder(n, d_eq, side, dt)
+    folder = Path(folder) if folder else _made_folder(n, d_eq, side, dt)
     if not _progress(folder)["done"]:
         log(f"settled: settling the packing under exact geometry into {folder} (hours on 2 "
             "cores; resumable)")
