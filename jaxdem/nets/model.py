@@ -154,9 +154,10 @@ class ContactNet(nnx.Module):
     def regress(self, feats: jax.Array) -> dict[str, jax.Array]:
         """Contact fields in the unit frame (same names as the exact geometry), without the
         classifier: for rows already classified as contacts."""
-        y = self.regressor(feats) + self.baseline(feats)
+        base = self.baseline(feats)
+        y = self.regressor(feats) + base
         if self.detect == "rays":  # no overlap where the rays find none
-            y = y.at[..., 0].set(jnp.where(self.baseline(feats)[..., 0] > 0, y[..., 0], 0.0))
+            y = y.at[..., 0].set(jnp.where(base[..., 0] > 0, y[..., 0], 0.0))
         out = {"volume": jnp.square(jnp.maximum(y[..., 0], 0.0)),
                "area": jnp.square(jnp.maximum(y[..., 1], 0.0)), "point": y[..., 2:5]}
         if self.kind == "pp":
