@@ -67,8 +67,9 @@ PATCHED = {
         "--relative-floor", "0.003", "--patch", "7", "--patch-steps", "1"]),
     # regressors that correct the ray quadrature's estimate (docs/PHYSICS.md §4, "Quadrature
     # features") instead of reading a patch, without a wall model: walls clipped exactly; the
-    # accurate one lets the rays decide contact (as fast as its classifier, ten times fewer
-    # wrong flags at rest), the fast one keeps the smaller classifier (22 % faster)
+    # accurate one lets the rays decide contact (ten times fewer wrong flags at rest, a fifth
+    # slower than its classifier on the dense packing), the fast one keeps the smaller
+    # classifier (22 % faster than rays on a pile at rest)
     "sand-quad": ("sand", None, [
         "--epochs", "80", "--batch-size", "512", "--lr", "2e-3", "--patience", "10",
         "--reg-width", "128", "--huber-delta", "0.1", "--relative-floor", "0.003",
