@@ -123,10 +123,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="--quad: C x C coarse rays that find the lens")
     t.add_argument("--quad-newton", type=int, default=1, metavar="N",
                    help="--quad: Newton steps for where each ray enters the other grain")
-    t.add_argument("--detect", choices=["classifier", "rays"], default="classifier",
-                   help="--quad: what decides contact in a run: the classifier, or the "
+    t.add_argument("--detect", choices=["classifier", "rays", "hull"], default="classifier",
+                   help="what decides contact in a run: the classifier; with --quad the "
                         "quadrature's rays (an overlap where they find one; ten times fewer wrong "
-                        "flags at rest)")
+                        "flags at rest); for convex meshes hull: GJK's exact verdict where the "
+                        "classifier is unsure")
     t.add_argument("--keep-classifier", action="store_true",
                    help="train the regressor alone and keep the classifier of the nets already "
                         "in --out (e.g. a copy of shipped nets): the patch is the regressor's")

@@ -140,9 +140,9 @@ def _rays_decide_contact(net, inputs: np.ndarray) -> None:
     n = len(inputs)
     gdef, params = nnx.split(rays)
     zero, ident = jnp.zeros((n, 3)), jnp.tile(jnp.array([1.0, 0.0, 0.0, 0.0]), (n, 1))
-    out, src, live, unsure, _, nk = pair_kind(gdef, params, zero, ident, x[:, :3], x[:, 3:],
-                                              jnp.ones(n), jnp.ones(n, bool), jnp.zeros(n, bool),
-                                              (n, n))
+    out, src, live, unsure, (_, nk, _) = pair_kind(gdef, params, zero, ident, x[:, :3],
+                                                   x[:, 3:], jnp.ones(n), jnp.ones(n, bool),
+                                                   jnp.zeros(n, bool), (n, n))
     full = rays.predict(rays.features(x))
     flag = np.asarray(full["flag"]) > 0.5
     rows = np.asarray(out["flag"])

@@ -14,6 +14,7 @@ from jaxdem.rotations import quat_conj, quat_to_matrix
 from jaxdem.shapes import bolt, sand, sphere
 
 SHAPES = {"sphere": lambda: sphere(400), "sand": lambda: sand(400, seed=0), "bolt": lambda: bolt(1000),
+          "sphere-hull": lambda: sphere(400),  # the sphere nets, GJK deciding their unsure poses
           "sand-fast": lambda: sand(400, seed=0),  # smaller nets for the same grain
           "sand-potential": lambda: sand(400, seed=0),  # the energy-conserving pp model
           "sand-patch": lambda: sand(400, seed=0),  # patch regressors for states at rest
@@ -24,6 +25,7 @@ CLIPPED = {"sand-quad", "sand-fast-quad"}  # no wall model: the scenes clip wall
 # Bounds on 2,000 fresh pp / 1,000 pb samples: the full-size test set's metrics (docs/BENCHMARKS.md)
 # minus a few standard errors of a sample this small.
 FLOORS = {"sphere": {"pp": (99.0, 3e-3), "pb": (99.2, 1.5e-3)},
+          "sphere-hull": {"pp": (99.8, 3e-3), "pb": (99.2, 1.5e-3)},
           "sand": {"pp": (98.4, 1.0e-2), "pb": (99.5, 1.5e-3)},
           "bolt": {"pp": (98.0, 2.5e-2), "pb": (99.5, 2e-3)},
           "sand-fast": {"pp": (98.4, 1.8e-2), "pb": (99.5, 4e-3)},
@@ -37,7 +39,7 @@ FLOORS = {"sphere": {"pp": (99.0, 3e-3), "pb": (99.2, 1.5e-3)},
 def test_all_shipped_and_small():
     assert available_pretrained() == ["bolt", "sand", "sand-fast", "sand-fast-patch",
                                       "sand-fast-quad", "sand-patch", "sand-potential",
-                                      "sand-quad", "sphere"]
+                                      "sand-quad", "sphere", "sphere-hull"]
     size = sum(f.stat().st_size for f in PRETRAINED_DIR.rglob("*") if f.is_file())
     assert size < 20e6
     with pytest.raises(ValueError, match="no shipped nets named"):
@@ -135,10 +137,12 @@ def test_nets_directory_layout():
 def test_shipped_nets_are_found_by_shape():
     from jaxdem.nets.bundle import pretrained_for
 
-    # a sand grain gets the nets shipped as its default: the accurate quadrature tier
+    # a mesh gets the nets shipped as its default: the accurate quadrature tier for sand, GJK
+    # deciding the unsure verdicts for the sphere
     assert [pretrained_for(make()) for make in SHAPES.values()] == \
-        ["sphere", "sand-quad", "bolt"] + ["sand-quad"] * 6
-    assert [n for n in available_pretrained() if pretrained(n).meta.get("default")] == ["sand-quad"]
+        ["sphere-hull", "sand-quad", "bolt", "sphere-hull"] + ["sand-quad"] * 6
+    assert [n for n in available_pretrained() if pretrained(n).meta.get("default")] == \
+        ["sand-quad", "sphere-hull"]
     assert pretrained_for(sand(400, seed=1)) is None  # another grain: no nets
 
 

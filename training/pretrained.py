@@ -65,6 +65,12 @@ PATCHED = {
         "--epochs", "40", "--batch-size", "512", "--lr", "3e-3", "--patience", "10",
         "--reg-width", "64", "--reg-depth", "3", "--huber-delta", "0.1",
         "--relative-floor", "0.003", "--patch", "7", "--patch-steps", "1"]),
+    # the same recipe for the bolt, whose wall model it keeps; the bolt is not star-shaped, so
+    # its patch reads the outermost crossing along each ray (the nets learn the rest)
+    "bolt-patch": ("bolt", "bolt", [
+        "--epochs", "40", "--batch-size", "512", "--lr", "2e-3", "--patience", "10",
+        "--reg-width", "128", "--huber-delta", "0.1", "--relative-floor", "0.003",
+        "--patch", "9", "--patch-steps", "1"]),
     # regressors that correct the ray quadrature's estimate (docs/PHYSICS.md §4, "Quadrature
     # features") instead of reading a patch, without a wall model: walls clipped exactly; the
     # accurate one lets the rays decide contact (ten times fewer wrong flags at rest, a fifth
@@ -79,9 +85,12 @@ PATCHED = {
         "--reg-width", "64", "--reg-depth", "3", "--huber-delta", "0.1",
         "--relative-floor", "0.003", "--quad", "8", "--quad-coarse", "7", "--quad-newton", "1"])}
 SHALLOW = {"pp_shallow_s3": (3, 300_000), "pp_shallow_t1002": (1002, 50_000)}
+# the same nets with their unsure pp verdicts decided by GJK (convex meshes; docs/PHYSICS.md §4,
+# "Contact by GJK"): no training, the shipped tier they copy
+HULLS = {"sphere-hull": "sphere"}
 # the nets a scene of their mesh gets when it names none (meta.json "default"): the accurate
 # quadrature tier for sand (force error within 5 % of exact geometry on dense states)
-DEFAULT = {"sand-quad"}
+DEFAULT = {"sand-quad", "sphere-hull"}
 
 
 def data_dir(name: str, part: str) -> Path:
@@ -165,6 +174,32 @@ def make_patched(name: str) -> dict:
     return ship(name, nets, metrics, runner.done)
 
 
+def test_sets(base: str) -> list[Step]:
+    """The fresh-seed test datasets of shape `base` (pp and pb, seed 1001)."""
+    shape = [*SHAPES[base], "--workers", "2"]
+    return [Step(f"data_{kind}_t1001", f"{kind} dataset {kind}_t1001",
+                 ("dataset", *shape, "--kind", kind, "--samples", str(FULL.samples[f"{kind}_test"]),
+                  "--seed", "1001", "--out", str(rel(data_dir(base, f"{kind}_t1001")))),
+                 FULL.samples[f"{kind}_test"] / 2500) for kind in ("pp", "pb")]
+
+
+def make_hull(name: str) -> dict:
+    """A hull variant: the shipped nets it names, deciding their unsure pp verdicts by GJK."""
+    from jaxdem.nets import detecting_by_hull, pretrained
+
+    base = HULLS[name]
+    work = work_dir(name)
+    work.mkdir(parents=True, exist_ok=True)
+    runner = Runner(work / "steps.json", quiet=True)
+    runner.run_all(test_sets(base))
+    detecting_by_hull(pretrained(base)).save(work / "nets")
+    report = runner.run_all([Step("evaluate", "evaluation", (
+        "evaluate", "--nets", str(work / "nets"), "--data",
+        *(str(rel(data_dir(base, f"{k}_t1001"))) for k in ("pp", "pb")), "--json"), 30,
+        capture=True)])
+    return ship(name, work / "nets", json.loads(report["evaluate"]), runner.done)
+
+
 def ship(name: str, nets: Path, report: dict, steps: dict) -> dict:
     """Copy the nets (weights, normalisation, shape, epoch logs) into the package with their recipe."""
     dest = ROOT / "jaxdem" / "nets" / "pretrained" / name
@@ -193,9 +228,13 @@ def ship(name: str, nets: Path, report: dict, steps: dict) -> dict:
 def main() -> None:
     os.chdir(ROOT)  # the steps' paths are relative to the repository root
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("shapes", nargs="+", choices=sorted(SHAPES) + sorted(VARIANTS) + sorted(PATCHED))
+    ap.add_argument("shapes", nargs="+",
+                    choices=sorted(SHAPES) + sorted(VARIANTS) + sorted(PATCHED) + sorted(HULLS))
     for name in ap.parse_args().shapes:
-        make_patched(name) if name in PATCHED else make(name)
+        if name in HULLS:
+            make_hull(name)
+        else:
+            make_patched(name) if name in PATCHED else make(name)
 
 
 if __name__ == "__main__":

@@ -257,7 +257,8 @@ class HybridPair:
 class NeuralPair:
     """The paper's nets for one kind: classifier on the compacted candidates, regressor on the
     compacted predicted contacts. Candidates in `deep` count as contacts whatever the classifier
-    says; with `confidence` > 0, verdicts max(p, 1 - p) below it are kept and flagged unsure."""
+    says; with `confidence` > 0, verdicts max(p, 1 - p) below it are kept and flagged unsure.
+    `buffers`: `neural.pair_buffers` of the nets (those that detect by hull add GJK's rows)."""
 
     graphdef: Any
     confidence: float = 0.0
@@ -266,14 +267,14 @@ class NeuralPair:
     label: str = ""
 
     def rows(self, params, b: PairBatch, caps) -> tuple[Geometry, dict]:
-        cap = (caps[buffer_name("candidates", self.label)], caps[buffer_name("contacts", self.label)])
-        g, src, live, unsure, nc, nk = neural.pair_kind(self.graphdef, params, b.x_a, b.q_a, b.x_b,
-                                                        b.q_b, b.d_a, b.mask, b.deep, cap,
-                                                        self.confidence)
+        names = [buffer_name(n, self.label) for n in self.buffers]
+        g, src, live, unsure, needs = neural.pair_kind(self.graphdef, params, b.x_a, b.q_a, b.x_b,
+                                                       b.q_b, b.d_a, b.mask, b.deep,
+                                                       tuple(caps[n] for n in names),
+                                                       self.confidence)
         point = contact_point(g["point"], g["normal"], b.x_a[src], b.x_b[src], b.d_a[src], b.d_b[src])
         out = geometry(src, g["flag"], g["volume"], g["area"], g["normal"], point)
-        return out, {f"need_{buffer_name('candidates', self.label)}": nc,
-                     f"need_{buffer_name('contacts', self.label)}": nk,
+        return out, {**{f"need_{n}": k for n, k in zip(names, needs)},
                      "unsure": jnp.sum(unsure), "_unsure_rows": unsure}
 
 

@@ -65,35 +65,53 @@ def contact_probability(graphdef, params, x_a: Array, q_a: Array, x_b: Array, q_
         p, mode="drop")
 
 
+def pair_buffers(net) -> tuple[str, ...]:
+    """The compacted buffers `pair_kind` fills for `net`: candidates and contacts, and the rows
+    GJK decides for nets that detect by hull."""
+    return ("candidates", "contacts") + (("hull",) if net.detect == "hull" else ())
+
+
 def pair_kind(graphdef, params, x_a: Array, q_a: Array, x_b: Array, q_b: Array, d_a: Array,
-              mask: Array, sure: Array, caps: tuple[int, int], confidence: float = 0.0):
+              mask: Array, sure: Array, caps: tuple[int, ...], confidence: float = 0.0):
     """Predicted contacts of the masked pairs (P,) of one kind as a buffer of caps[1] rows:
-    (world-frame fields, source slot of each row, live rows, low-confidence rows, candidates
-    counted, contacts counted). Pairs in `sure` are contacts whatever the classifier says (inner
-    spheres overlap); pairs whose verdict max(p, 1 - p) is below `confidence` are kept in the
-    buffer too and flagged, for the exact fallback to decide. Nets that detect by rays
-    (`ContactNet.detect`) keep the candidates the quadrature's coarse pass finds near overlap
-    instead; none is unsure."""
+    (world-frame fields, source slot of each row, live rows, low-confidence rows, and the rows
+    each buffer needed: candidates, contacts, hull). Pairs in `sure` are contacts whatever the
+    classifier says (inner spheres overlap); pairs whose verdict max(p, 1 - p) is below
+    `confidence` are kept in the buffer too and flagged, for the exact fallback to decide. Nets
+    that detect by rays (`ContactNet.detect`) keep the candidates the quadrature's coarse pass
+    finds near overlap instead; none is unsure. Nets that detect by hull keep the classifier's
+    unsure candidates too and let GJK decide them, in a buffer of caps[2] rows."""
     net = nnx.merge(graphdef, params)
     at_c, live_c, pose = candidate_poses(x_a, q_a, x_b, q_b, d_a, mask, caps[0],
                                          net.table_a[...].dtype)
+    n_hull = jnp.zeros((), jnp.int32)
     if net.detect == "rays":  # the quadrature's coarse pass decides, on every candidate
         unsure = jnp.zeros_like(live_c)
         contact = live_c & (net.near(pose) | sure[at_c])
         _, at_k, live_k = compact(contact, caps[1])
         pred = net.regress(net.features(pose[at_k]))
+        flag = live_k & (pred["volume"] > 0)
     else:
         feats = net.features(pose, patch=False)
         log_p = net.log_probs(feats)[..., 1]
         unsure = live_c & (jnp.abs(jnp.exp(log_p) - 0.5) < confidence - 0.5)
-        contact = live_c & ((log_p > jnp.log(0.5)) | sure[at_c] | unsure)
+        ask = live_c & net.hull_unsure(log_p) if net.detect == "hull" else jnp.zeros_like(live_c)
+        contact = live_c & ((log_p > jnp.log(0.5)) | sure[at_c] | unsure | ask)
         _, at_k, live_k = compact(contact, caps[1])
         pred = net.regress(net.with_patch(pose[at_k], feats[at_k]))
+        flag = live_k & (pred["volume"] > 0)
+        if net.detect == "hull":  # GJK decides the unsure rows (the inner spheres' stay sure)
+            asked = live_k & ask[at_k] & ~sure[at_c[at_k]]
+            n_hull = jnp.sum(asked)
+            slot, at_h, live_h = compact(asked, caps[2])
+            apart = live_h & ~net.hull_overlap(feats[at_k][at_h])
+            flag = flag & ~jnp.zeros_like(flag).at[slot].set(apart, mode="drop")
     src = at_c[at_k]
     out = {k: v.astype(x_a.dtype) for k, v in
            world_fields(pred, x_a[src], quat_to_matrix(q_a[src]), d_a[src]).items()}
-    out["flag"] = live_k & (pred["volume"] > 0)
-    return out, src, live_k, live_k & unsure[at_k], jnp.sum(mask), jnp.sum(contact)
+    out["flag"] = flag
+    return (out, src, live_k, live_k & unsure[at_k],
+            (jnp.sum(mask), jnp.sum(contact), n_hull))
 
 
 def plane_rows(graphdef, params, x: Array, q: Array, d: Array, wall_x: Array,

@@ -22,7 +22,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from ..shapes import Shape
-from . import quadrature_kernels  # noqa: F401  (registers the quadrature backends)
+from . import neural, quadrature_kernels  # noqa: F401  (quadrature_kernels registers its backends)
 from .kernels import (KERNELS, ExactPair, ExactWall, FallbackPair, FallbackWall, HybridPair,
                       IncrementalExact, NeuralPair, NeuralWall, PotentialPair, SpherePair,
                       SphereWall)
@@ -112,7 +112,8 @@ def build(species: list[Species], backend: str, pairs: bool, walls: bool, nets, 
             if isinstance(bundle.nets["pp"], PotentialNet):
                 k: Any = PotentialPair(graphdef, label=label)
             else:
-                k = NeuralPair(graphdef, conf, label=label)
+                k = NeuralPair(graphdef, conf, label=label,
+                               buffers=neural.pair_buffers(bundle.nets["pp"]))
             if fallback == "exact":
                 k = FallbackPair(k, ExactPair(_oriented(species, ks, n_kind, rev[n_kind]),
                                               int(workers), buffers=()))

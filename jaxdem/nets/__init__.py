@@ -1,6 +1,6 @@
 """Neural contact models (Flax nnx): featurisation, MLPs, training, evaluation, checkpoints."""
 
-from .bundle import ContactNets, available_pretrained, load_nets, pretrained
+from .bundle import ContactNets, available_pretrained, detecting_by_hull, load_nets, pretrained
 from .features import direction_table, lookup, pair_features, plane_features
 from .model import ContactNet, NetConfig, default_configs
 from .training import TrainConfig, evaluate, features, features_targets, train

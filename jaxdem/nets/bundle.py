@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
-from ..contact import quadrature  # module, not names: it imports this package's features
+from ..contact import convex, quadrature  # modules, not names: they import this package's features
 from ..shapes import Shape
 from .features import PATCH_STEPS
 from .model import ContactNet, NetConfig
@@ -172,17 +172,35 @@ class ContactNets:
                 quad = quadrature.Rays(**cfg["quad"]) if cfg.get("quad") else None
                 rho = None if quad is None else tuple(
                     None if dims is None else np.zeros(dims, np.float32) for dims in cfg["quad_tables"])
+                hull = None if "hull" not in cfg else tuple(
+                    None if dims is None else np.zeros(dims, np.float32) for dims in cfg["hull"])
                 abstract = nnx.eval_shape(lambda: ContactNet(kind, c, r, nnx.Rngs(0), blank, blank_b,
                                                              cfg.get("patch", 0),
                                                              cfg.get("patch_steps", PATCH_STEPS),
                                                              quad, rho,
-                                                             cfg.get("detect", "classifier")))
+                                                             cfg.get("detect", "classifier"),
+                                                             hull))
             gdef, state = nnx.split(abstract)
             nets[kind] = nnx.merge(gdef, io.restore(path / kind, state))
         out = cls(stored, nets, meta, stored_b, float(meta.get("scale_b", 1.0)))
         if shape is not None:
             out.check_shape(shape)
         return out
+
+
+def detecting_by_hull(nets: ContactNets) -> ContactNets:
+    """The same nets with their pp contacts decided by GJK where the classifier is unsure
+    (`ContactNet.detect` "hull"; convex meshes only, a clear error otherwise)."""
+    pp = nets.nets.get("pp")
+    if not isinstance(pp, ContactNet):
+        raise ValueError("detect='hull' needs a pp classifier: these nets have none")
+    va, vb = convex.pair_hull(nets.shape, nets.shape_b, nets.scale_b)
+    hull = nnx.clone(pp)
+    hull.detect = "hull"
+    hull.hull_a = nnx.data(nnx.Variable(jnp.asarray(va)))  # was a static None
+    hull.hull_b = None if vb is None else nnx.data(nnx.Variable(jnp.asarray(vb)))
+    return ContactNets(nets.shape, {**nets.nets, "pp": hull}, dict(nets.meta), nets.shape_b,
+                       nets.scale_b)
 
 
 PRETRAINED_DIR = Path(__file__).parent / "pretrained"
@@ -256,7 +274,8 @@ def _cfgs(net) -> dict:
     if isinstance(net, PotentialNet):
         return {"net": "potential", "potential": _cfg(net.potential)}
     return {"net": "regressor", "cls": _cfg(net.classifier), "reg": _cfg(net.regressor),
-            "patch": net.patch, "patch_steps": net.patch_steps, **_quad_cfg(net)}
+            "patch": net.patch, "patch_steps": net.patch_steps, **_quad_cfg(net),
+            **_hull_cfg(net)}
 
 
 def _quad_cfg(net) -> dict:
@@ -265,6 +284,14 @@ def _quad_cfg(net) -> dict:
         return {}
     return {"quad": asdict(net.quad), "detect": net.detect, "quad_tables": [
         list(net.rho_a[...].shape), None if net.rho_b is None else list(net.rho_b[...].shape)]}
+
+
+def _hull_cfg(net) -> dict:
+    """meta.json entries of a net that detects by hull: the vertex arrays' sizes."""
+    if net.detect != "hull":
+        return {}
+    return {"detect": "hull", "hull": [list(net.hull_a[...].shape),
+                                       None if net.hull_b is None else list(net.hull_b[...].shape)]}
 
 
 def _cfg(mlp) -> dict:

@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 from flax import nnx
 
-from ..contact import quadrature  # module, not names: it imports this package's features
+from ..contact import convex, quadrature  # modules, not names: they import this package's features
 from ..numerics import safe_unit
 from ..quaternions import quat_to_matrix
 from .features import (N_FEATURES, PATCH_STEPS, n_features, pair_features, patch_features,
@@ -28,7 +28,10 @@ TARGETS = {"pp": ["sqrt_volume", "sqrt_area", "point_x", "point_y", "point_z",
                   "normal_x", "normal_y", "normal_z"],
            "pb": ["sqrt_volume", "sqrt_area", "point_x", "point_y", "point_z"]}
 QUAD_FEATURES = len(TARGETS["pp"])  # the quadrature estimate, in the targets' layout
-DETECT = ("classifier", "rays")  # what decides contact: the classifier, or the quadrature's rays
+# what decides contact: the classifier, the quadrature's rays, or (convex meshes) the classifier
+# where it is sure and GJK where its verdict max(p, 1 - p) is below HULL_SURE
+DETECT = ("classifier", "rays", "hull")
+HULL_SURE = 0.999
 
 
 @dataclass(frozen=True)
@@ -78,12 +81,16 @@ class ContactNet(nnx.Module):
     every candidate, and the rays are worth their cost only on the contacts whose geometry the
     regressor resolves. `detect` "rays" (quad nets only) lets the quadrature decide contact
     instead of the classifier: a pair is a contact where its rays find an overlap, the
-    quadrature's verdict, ten times fewer wrong flags at rest than a classifier's."""
+    quadrature's verdict, ten times fewer wrong flags at rest than a classifier's. `detect`
+    "hull" (pp nets of convex meshes, `hull` their unit-frame vertices, B's scaled; None for B
+    when B is A) decides the poses the classifier is unsure of by GJK (`convex.overlap`), the
+    exact verdict: the sphere's contacts turn on facets that a classifier of the pose cannot
+    resolve."""
 
     def __init__(self, kind: str, cls: NetConfig, reg: NetConfig, rngs: nnx.Rngs,
                  table, table_b=None, patch: int = 0, patch_steps: int = PATCH_STEPS,
                  quad: quadrature.Rays | None = None, quad_tables: tuple | None = None,
-                 detect: str = "classifier"):
+                 detect: str = "classifier", hull: tuple | None = None):
         if kind not in N_FEATURES:
             raise ValueError(f"unknown kind {kind!r}: use 'pp' or 'pb'")
         if patch < 0 or (patch and kind != "pp"):
@@ -93,8 +100,11 @@ class ContactNet(nnx.Module):
             raise ValueError("quad: the quadrature estimate is a pp feature and needs the rho "
                              "tables of both shapes at its resolution (quad_tables)")
         if detect not in DETECT or (detect == "rays" and quad is None):
-            raise ValueError(f"detect={detect!r}: use 'classifier', or 'rays' for nets with "
-                             "quadrature features (quad)")
+            raise ValueError(f"detect={detect!r}: use 'classifier', 'rays' for nets with "
+                             "quadrature features (quad), or 'hull' for pp nets of convex meshes")
+        if (detect == "hull") != (hull is not None) or (hull is not None and kind != "pp"):
+            raise ValueError("detect='hull' is for pp nets and needs the meshes' vertices "
+                             "(hull, from convex.hull_vertices), which no other detection uses")
         self.kind, self.patch, self.patch_steps = kind, int(patch), int(patch_steps)
         self.quad, self.detect = quad, detect
         self.table_a = nnx.Variable(jnp.asarray(table, jnp.float32))
@@ -102,6 +112,9 @@ class ContactNet(nnx.Module):
         ta, tb = quad_tables if quad is not None else (None, None)
         self.rho_a = None if ta is None else nnx.Variable(jnp.asarray(ta, jnp.float32))
         self.rho_b = None if tb is None else nnx.Variable(jnp.asarray(tb, jnp.float32))
+        ha, hb = hull if hull is not None else (None, None)
+        self.hull_a = None if ha is None else nnx.Variable(jnp.asarray(ha, jnp.float32))
+        self.hull_b = None if hb is None else nnx.Variable(jnp.asarray(hb, jnp.float32))
         self.classifier = MLP(N_FEATURES[kind], 2, cls, rngs)
         self.regressor = MLP(n_features(kind, self.patch) + (QUAD_FEATURES if quad else 0),
                              len(TARGETS[kind]), reg, rngs)
@@ -144,6 +157,20 @@ class ContactNet(nnx.Module):
             p, r, self.rho_a[...], rho_b, self.quad), pose[:, :3], quat_to_matrix(q))
         return close
 
+    def hull_overlap(self, feats: jax.Array) -> jax.Array:
+        """GJK's verdict (bool) on the poses whose base features are `feats` (position and
+        rotation columns 0 and 1 are the leading features; `detect` "hull")."""
+        f = feats.astype(jnp.result_type(float))  # float64 where enabled: float32 GJK errs
+        c0, c1 = f[..., 4:7], f[..., 7:10]  # within 1e-7 of touching
+        rot = jnp.stack([c0, c1, jnp.cross(c0, c1)], -1)
+        va = self.hull_a[...].astype(f.dtype)
+        vb = va if self.hull_b is None else self.hull_b[...].astype(f.dtype)
+        return convex.overlaps(f[..., :3], rot, va, vb)
+
+    def hull_unsure(self, log_p: jax.Array) -> jax.Array:
+        """Where `detect` "hull" asks GJK: the classifier's verdict below HULL_SURE."""
+        return jnp.abs(jnp.exp(log_p) - 0.5) < HULL_SURE - 0.5
+
     def _table_b(self) -> jax.Array | None:
         return None if self.table_b is None else self.table_b[...]
 
@@ -168,13 +195,17 @@ class ContactNet(nnx.Module):
         return out
 
     def predict(self, feats: jax.Array) -> dict[str, jax.Array]:
-        """Contact probability ("flag": the classifier's, or 1 where the rays find an overlap)
-        and fields in the unit frame."""
+        """Contact probability ("flag": the classifier's, 1 where the rays find an overlap, or
+        GJK's verdict where the classifier is unsure) and fields in the unit frame."""
         out = self.regress(feats)
         if self.detect == "rays":
             flag = (out["volume"] > 0).astype(feats.dtype)
         else:
-            flag = jnp.exp(self.log_probs(feats)[..., 1])
+            log_p = self.log_probs(feats)[..., 1]
+            flag = jnp.exp(log_p)
+            if self.detect == "hull":
+                flag = jnp.where(self.hull_unsure(log_p), self.hull_overlap(feats).astype(
+                    feats.dtype), flag)
         return {"flag": flag, **out}
 
 

@@ -24,6 +24,7 @@ from flax import nnx
 
 from ..data import Dataset
 from ..contact import quadrature  # module, not names: it imports this package's features
+from ..contact.convex import pair_hull
 from .features import PATCH_STEPS, pair_rho_tables, pair_table
 from .model import TARGETS, ContactNet, NetConfig, default_configs
 
@@ -56,7 +57,8 @@ class TrainConfig:
     # corrects (0: none); quad_coarse rays a side find the lens, quad_newton steps enter B
     quad_coarse: int = 7
     quad_newton: int = 1
-    detect: str = "classifier"  # what decides contact in a run ("rays": the quadrature)
+    detect: str = "classifier"  # what decides contact in a run ("rays": the quadrature;
+    # "hull": GJK where the classifier is unsure, convex meshes only)
 
     def rays(self) -> quadrature.Rays | None:
         """The quadrature resolution of the `quad` features, or None."""
@@ -142,7 +144,8 @@ def train(ds: Dataset, cfg: TrainConfig = TrainConfig(), ckpt: str | Path | None
                      *pair_table(shape, ds.shape_b, ds.scale_b), patch=cfg.patch,
                      patch_steps=cfg.patch_steps, quad=cfg.rays(),
                      quad_tables=pair_rho_tables(shape, ds.shape_b, ds.scale_b, cfg.rays()),
-                     detect=cfg.detect)
+                     detect=cfg.detect, hull=pair_hull(shape, ds.shape_b, ds.scale_b)
+                     if cfg.detect == "hull" else None)
     f, lab, y = features_targets(ds, net)
     tr, va = split_indices(len(f), cfg.holdout, cfg.seed)
     trc, vac = tr[lab[tr] == 1], va[lab[va] == 1]
@@ -250,7 +253,8 @@ def evaluate(net: ContactNet, ds: Dataset) -> dict[str, Any]:
     """Accuracy (%) of the classifier on all samples and MAE of the regressor on true contacts,
     per feature and their mean (the paper's Fig. 14 measure), in the unit frame."""
     f, lab, _ = features_targets(ds, net)
-    pred = jax.jit(net.predict)(jnp.asarray(f))
+    with jax.enable_x64(getattr(net, "detect", "") == "hull"):  # GJK in float64, as in a run
+        pred = jax.jit(net.predict)(jnp.asarray(f))
     acc = float(np.mean((np.asarray(pred["flag"]) > 0.5) == (lab == 1)) * 100.0)
     c = lab == 1
     truth = {"volume": ds.outputs["volume"], "area": ds.outputs["area"]}
