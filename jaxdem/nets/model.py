@@ -160,8 +160,10 @@ class ContactNet(nnx.Module):
     def hull_overlap(self, feats: jax.Array) -> jax.Array:
         """GJK's verdict (bool) on the poses whose base features are `feats` (position and
         rotation columns 0 and 1 are the leading features; `detect` "hull")."""
-        f = feats.astype(jnp.result_type(float))  # float64 where enabled: float32 GJK errs
-        c0, c1 = f[..., 4:7], f[..., 7:10]  # within 1e-7 of touching
+        # float64 where enabled (float32 GJK errs within 1e-7 of touching); no derivative: a
+        # verdict has none, and reverse mode cannot pass GJK's while loop
+        f = jax.lax.stop_gradient(feats).astype(jnp.result_type(float))
+        c0, c1 = f[..., 4:7], f[..., 7:10]
         rot = jnp.stack([c0, c1, jnp.cross(c0, c1)], -1)
         va = self.hull_a[...].astype(f.dtype)
         vb = va if self.hull_b is None else self.hull_b[...].astype(f.dtype)
