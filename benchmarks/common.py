@@ -123,13 +123,16 @@ def keep(results: dict, key: str, make, path: Path, shown=lambda r: r) -> None:
 def audit_table(results) -> list[str]:
     """Markdown rows of fidelity audits (`jaxdem bench fidelity` results), one per result:
     nets, state, candidates, flag, volume and force errors, the force error of the grain pairs
-    and of the walls, and the normal error."""
+    and of the walls, the normal error, and (audits that have them) the point's and the normal
+    force's moment's errors."""
     lines = ["| nets | state | candidates | flag error | volume error | force error | "
-             "grain pairs / walls force error | normal error (deg) |",
-             "|---|---|---|---|---|---|---|---|"]
+             "grain pairs / walls force error | normal error (deg) | point error (d_eq) | "
+             "moment error |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         walls = fmt(r["pb"]["force_error"]) if "pb" in r else "–"
         lines.append(f"| {r['nets']} | {r['state']} | {r['candidates']} | {r['flag_error']:.4f} | "
                      f"{fmt(r['volume_error'])} | **{fmt(r['force_error'])}** | "
-                     f"{fmt(r['pp']['force_error'])} / {walls} | {fmt(r['normal_error_deg'], 2)} |")
+                     f"{fmt(r['pp']['force_error'])} / {walls} | {fmt(r['normal_error_deg'], 2)} | "
+                     f"{fmt(r.get('point_error'), 4)} | {fmt(r.get('moment_error'))} |")
     return lines

@@ -247,7 +247,7 @@ def against_exact(sim, ref) -> dict:
     if "pb" in ref.rows:
         cand["pb"] = wall_candidates(x, rb, np.asarray(s.walls.x), np.asarray(m.walls.normal),
                                      np.asarray(s.walls.on))
-    return {"n": m.n, "t": float(s.t), **compare(sim.rows, ref.rows, np.asarray(m.d_eq), cand)}
+    return {"n": m.n, "t": float(s.t), **compare(sim.rows, ref.rows, np.asarray(m.d_eq), cand, x)}
 
 
 def tolerance(tols=(0.0, 0.01, 0.02, 0.05, 0.1, 0.2), state: str = "packed",

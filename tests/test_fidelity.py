@@ -85,6 +85,28 @@ def test_a_known_change_gives_its_error(exact):
     assert again["force_error"] == 0 and again["normal_error_deg"] < 1e-5
 
 
+def test_a_moved_point_gives_its_point_and_moment_error(exact):
+    """Every grain pair's point moved by 0.02 d_eq across its normal: point error 0.02, and the
+    normal force's moments about both grains change by F times that lever arm, exactly."""
+    d = np.asarray(exact.model.d_eq)
+    x = np.asarray(exact.state.x)
+    r = exact.rows["pp"]
+    live = np.asarray(r.live)
+    n = np.asarray(r.geo.normal)
+    side = np.cross(n, [0.0, 0.0, 1.0])
+    side /= np.maximum(np.linalg.norm(side, axis=1, keepdims=True), 1e-300)
+    moved = replace(r, geo=replace(r.geo, point=np.asarray(r.geo.point) + 0.02 * 0.01 * side))
+    same = compare({"pp": r}, {"pp": r}, d, {"pp": 100}, x)
+    out = compare({"pp": moved}, {"pp": r}, d, {"pp": 100}, x)
+    assert same["point_error"] == 0 and same["moment_error"] == 0
+    np.testing.assert_allclose(out["point_error"], 0.02, rtol=1e-9)
+    fn, i, j, p = (np.asarray(a)[live] for a in (r.fn, r.i, r.j, r.geo.point))
+    f = fn[:, None] * n[live]
+    ref = np.linalg.norm(np.cross(p - x[i], f), axis=1) + np.linalg.norm(np.cross(p - x[j], f), axis=1)
+    np.testing.assert_allclose(out["moment_error"], 2 * np.sum(fn * 0.0002) / ref.sum(), rtol=1e-6)
+    assert "moment_error" not in compare({"pp": r}, {"pp": r}, d, {"pp": 100})  # no centroids
+
+
 def test_depth_bands_split_the_contacts_by_lens_depth(exact):
     d = np.asarray(exact.model.d_eq)
     out = compare(exact.rows, exact.rows, d, _candidates(exact))

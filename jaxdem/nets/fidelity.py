@@ -6,6 +6,11 @@ by contact (grain pair i < j, or grain and wall) and compared where either has a
     volume_error  sum |V - V_ref| / sum V_ref
     force_error   sum |F - F_ref| / sum F_ref, F = kn V A the normal force's magnitude
     normal_error  the angle between the normals, weighted by F_ref, where both have a contact
+    point_error   |p - p_ref| / d_eq of the point where the force acts, weighted by F_ref, where
+                  both have a contact
+    moment_error  sum |M - M_ref| / sum |M_ref| over both grains of a contact (one for a wall),
+                  M = (p - x) x F n the normal force's moment about the grain's centroid: what
+                  turns the grains (with states: `x` given to `compare`)
 and the same split by overlap depth 2 V / A (the depth of a shallow lens) in units of the
 grain's d_eq: the reference's depth, or the nets' for a contact only the nets see. Dense
 states at rest are carried by contacts 1-2 % of d_eq deep; a sampler spread over all depths
@@ -20,10 +25,12 @@ BANDS = (0.0, 0.005, 0.01, 0.02, 0.05, np.inf)  # overlap depth / d_eq
 WALL = np.int64(1) << 62  # keys of grain-wall contacts, apart from the grain pairs'
 
 
-def contact_table(rows, d_eq: np.ndarray, pair: bool) -> dict[str, np.ndarray]:
+def contact_table(rows, d_eq: np.ndarray, pair: bool, x: np.ndarray | None = None
+                  ) -> dict[str, np.ndarray]:
     """The live rows of one evaluation of one kind as NumPy columns keyed by contact: key
-    (grain pair i < j, or grain and wall), volume, force, normal (i -> j, or grain -> wall)
-    and depth 2 V/A in units of the first grain's d_eq."""
+    (grain pair i < j, or grain and wall), volume, force, normal (i -> j, or grain -> wall),
+    depth 2 V/A in units of the first grain's d_eq, the point where the force acts, that
+    d_eq, and with the centroids x the force's moment about each grain's (2, 3)."""
     live = np.asarray(rows.live)
     i, j = np.asarray(rows.i)[live], np.asarray(rows.j)[live]
     normal = np.asarray(rows.geo.normal)[live]
@@ -34,13 +41,21 @@ def contact_table(rows, d_eq: np.ndarray, pair: bool) -> dict[str, np.ndarray]:
     vol, area = np.asarray(rows.geo.volume)[live], np.asarray(rows.geo.area)[live]
     depth = 2.0 * vol / np.maximum(area, 1e-300) / d_eq[i]
     key = i.astype(np.int64) * (1 << 32) + j.astype(np.int64) + (0 if pair else WALL)
-    return {"key": key, "volume": vol, "force": np.asarray(rows.fn)[live], "normal": normal,
-            "depth": depth}
+    force, point = np.asarray(rows.fn)[live], np.asarray(rows.geo.point)[live]
+    out = {"key": key, "volume": vol, "force": force, "normal": normal, "depth": depth,
+           "point": point, "d": d_eq[i]}
+    if x is not None:  # on i the force is -F n (n points from i), on j +F n
+        f = force[:, None] * normal
+        m_i = -np.cross(point - x[i], f)
+        m_j = np.cross(point - x[j], f) if pair else np.zeros_like(m_i)
+        out["moment"] = np.stack([m_i, m_j], 1)
+    return out
 
 
-def tables(rows: dict, d_eq: np.ndarray) -> dict[str, dict[str, np.ndarray]]:
+def tables(rows: dict, d_eq: np.ndarray, x: np.ndarray | None = None
+           ) -> dict[str, dict[str, np.ndarray]]:
     """`contact_table` of each kind of a Simulation's rows ({"pp": ..., "pb": ...})."""
-    return {kind: contact_table(r, d_eq, kind == "pp") for kind, r in rows.items()}
+    return {kind: contact_table(r, d_eq, kind == "pp", x) for kind, r in rows.items()}
 
 
 def _joined(parts: list[dict]) -> dict[str, np.ndarray]:
@@ -75,12 +90,19 @@ def _errors(ta: dict, tb: dict, ha: np.ndarray, hb: np.ndarray, sel: np.ndarray)
     fa, fb = ta["force"], tb["force"]
     na, nb = ta["normal"][both], tb["normal"][both]
     angle = np.degrees(np.arctan2(np.linalg.norm(np.cross(na, nb), axis=1), np.sum(na * nb, 1)))
+    shift = np.linalg.norm(ta["point"] - tb["point"], axis=1)[both] / tb["d"][both]
+    moment = {}
+    if "moment" in tb:
+        m_err = np.linalg.norm(ta["moment"] - tb["moment"], axis=2).sum(1)
+        moment = {"moment_error": _ratio(m_err[sel].sum(),
+                                         np.linalg.norm(tb["moment"], axis=2).sum(1)[sel].sum())}
     return {"contacts": int((sel & hb).sum()), "missed": int((sel & hb & ~ha).sum()),
             "extra": int((sel & ha & ~hb).sum()),
             "volume_error": _ratio(np.abs(ta["volume"] - tb["volume"])[sel].sum(),
                                    tb["volume"][sel].sum()),
             "force_error": _ratio(np.abs(fa - fb)[sel].sum(), fb[sel].sum()),
             "normal_error_deg": _ratio(np.sum(angle * fb[both]), fb[both].sum()),
+            "point_error": _ratio(np.sum(shift * fb[both]), fb[both].sum()), **moment,
             "force_share": _ratio(fb[sel].sum(), fb.sum())}
 
 
@@ -96,11 +118,13 @@ def _compared(a: dict, b: dict, candidates: int) -> dict:
             **total, "bands": bands}
 
 
-def compare(rows: dict, ref: dict, d_eq: np.ndarray, candidates: dict[str, int]) -> dict:
+def compare(rows: dict, ref: dict, d_eq: np.ndarray, candidates: dict[str, int],
+            x: np.ndarray | None = None) -> dict:
     """Rows {"pp", "pb"} of one evaluation against the reference's of the same state (see the
-    module doc): over all contacts, and the same for each kind; `candidates` per kind."""
+    module doc): over all contacts, and the same for each kind; `candidates` per kind; `x`
+    the grains' centroids (for the moments)."""
     kinds = sorted(set(ref) & set(rows))
-    a, b = tables(rows, d_eq), tables(ref, d_eq)
+    a, b = tables(rows, d_eq, x), tables(ref, d_eq, x)
     out = _compared(_joined([a[k] for k in kinds]), _joined([b[k] for k in kinds]),
                     sum(candidates[k] for k in kinds))
     return {**out, **{k: _compared(a[k], b[k], candidates[k]) for k in kinds}}
