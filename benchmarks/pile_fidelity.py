@@ -39,7 +39,12 @@ def render(results: dict, command: str) -> str:
               "at rest under exact geometry (`runs/collapse_column_exact`, docs/REPRODUCTION.md, "
               "\"The same column to rest\"); each nets and manifold3d (walls: mesh clipping) on "
               "every candidate of that one state, as in \"The nets against exact geometry on "
-              "dense states\".", ""] + audit_table(results.values())
+              "dense states\". Point error: how far the nets put the point where the force "
+              "acts, weighted by force; moment error: of the normal force's moments about both "
+              "grains' centroids (what turns the grains). The moments err about twice as much "
+              "as the forces: the lines of action pass near the centroids, so the moments are "
+              "small and a small turn of the normal or shift of the point changes them much.",
+              ""] + audit_table(results.values())
     lines += ["", "By overlap depth (units of d_eq):", ""]
     lines += band_table(results, ("nets", "state"), lambda r: f"{r['nets']} | {r['state']}")
     return "\n".join(lines + ["", MARK_END]) + "\n"

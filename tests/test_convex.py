@@ -36,6 +36,7 @@ def _gjk(shape_a, shape_b, scale_b: float, x: np.ndarray) -> np.ndarray:
         return np.asarray(jax.jit(overlaps)(jnp.asarray(x[:, :3]), rot, va, vb))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("pair", ["sphere", "ellipsoids"])
 def test_gjk_verdict_equals_manifold3d_around_contact(pair):
     """On poses of the paper's sampler (centre distances between the inner- and bounding-sphere
@@ -65,6 +66,7 @@ def hull_nets(tmp_path_factory):
     return ContactNets.load(path)
 
 
+@pytest.mark.slow
 def test_hull_nets_ask_gjk_exactly_where_the_classifier_is_unsure(hull_nets):
     """The classifier's verdict where it is sure, GJK's elsewhere; more accurate than the
     classifier alone on the same poses, and exact on the unsure ones."""
@@ -83,6 +85,7 @@ def test_hull_nets_ask_gjk_exactly_where_the_classifier_is_unsure(hull_nets):
     assert wrong_hull < wrong_cls and wrong_hull <= 1
 
 
+@pytest.mark.slow
 def test_a_run_with_hull_nets_flags_the_contacts_gjk_finds(hull_nets):
     """In the backend the unsure candidates go through GJK in their own buffer: flagged rows are
     the classifier's sure contacts and GJK's overlaps among the unsure, nothing else."""

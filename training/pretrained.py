@@ -65,12 +65,6 @@ PATCHED = {
         "--epochs", "40", "--batch-size", "512", "--lr", "3e-3", "--patience", "10",
         "--reg-width", "64", "--reg-depth", "3", "--huber-delta", "0.1",
         "--relative-floor", "0.003", "--patch", "7", "--patch-steps", "1"]),
-    # the same recipe for the bolt, whose wall model it keeps; the bolt is not star-shaped, so
-    # its patch reads the outermost crossing along each ray (the nets learn the rest)
-    "bolt-patch": ("bolt", "bolt", [
-        "--epochs", "40", "--batch-size", "512", "--lr", "2e-3", "--patience", "10",
-        "--reg-width", "128", "--huber-delta", "0.1", "--relative-floor", "0.003",
-        "--patch", "9", "--patch-steps", "1"]),
     # regressors that correct the ray quadrature's estimate (docs/PHYSICS.md §4, "Quadrature
     # features") instead of reading a patch, without a wall model: walls clipped exactly; the
     # accurate one lets the rays decide contact (ten times fewer wrong flags at rest, a fifth
