@@ -15,7 +15,12 @@ pytestmark = pytest.mark.slow
 
 @pytest.mark.parametrize("backend", ["sphere", "neural"])
 def test_reverse_mode_matches_finite_differences_over_1000_steps(backend):
-    m = check_gradients(backend, steps=1000, log=lambda *_: None)
+    # the classifier-regressor nets: the default quadrature nets' derivatives are measured in
+    # docs/PHYSICS.md §4 (within 3e-6 in mu and kn), their 1000-step check costs twice the time
+    from jaxdem.nets import pretrained
+
+    m = check_gradients(backend, steps=1000, nets=pretrained("sand") if backend == "neural"
+                        else None, log=lambda *_: None)
     d = m["derivatives"]
     # the scene exercises what it claims: friction acts (mu matters) and so do the contacts (kn)
     assert abs(d["mu"]["finite_difference"]) > 1e-5

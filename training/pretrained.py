@@ -14,7 +14,8 @@ its full recipe; finished steps are skipped on a rerun, and the commands resume)
      jaxdem/nets/pretrained/<shape>/
 Variants train other nets on the same data; patch and quadrature variants (PATCHED) start from
 shipped nets and train a regressor with patch or quadrature features beside their classifier on
-the paper and shallow-sampler data.
+the paper and shallow-sampler data; hull variants (HULLS) are shipped nets of a convex mesh
+with GJK deciding their unsure pp verdicts (no training).
 Datasets go to data/ (never committed), work files to out/pretrained/<shape>/.
 """
 
