@@ -7,11 +7,14 @@ STAMP  := $(VENV)/.installed
 .PHONY: demo test test-fast docs bench nets paper clean
 
 # `make test` runs the whole suite on two pytest-xdist workers, one per core, a test file at a time
-# (module fixtures are built once); the longest files are named first so that they start first.
-FIRST := tests/test_scenarios.py tests/test_scenario_sweep.py tests/test_scenario_triaxial.py \
-         tests/test_notebooks.py tests/test_engine.py tests/test_gradients.py tests/test_build.py \
-         tests/test_devices.py tests/test_readme.py tests/test_potential.py tests/test_incremental.py \
-         tests/test_stability.py tests/test_nets.py
+# (module fixtures are built once); the longest files (by a cold run's durations) start first, so
+# that no long file starts last.
+FIRST := tests/test_engine.py tests/test_gradients.py tests/test_devices.py tests/test_build.py \
+         tests/test_scenarios.py tests/test_scenario_triaxial.py tests/test_pair_nets.py \
+         tests/test_notebooks.py tests/test_scenario_sweep.py tests/test_readme.py \
+         tests/test_incremental.py tests/test_nets.py tests/test_potential.py \
+         tests/test_quadrature.py tests/test_fidelity.py tests/test_settled.py \
+         tests/test_stability.py tests/test_convex.py
 TESTS := $(FIRST) $(filter-out $(FIRST),$(sort $(wildcard tests/test_*.py)))
 
 $(STAMP): pyproject.toml
@@ -38,7 +41,7 @@ demo: $(STAMP)
 	@echo "next: README.md (quickstart), notebooks/, make docs (API reference)"
 
 test: $(STAMP)
-	$(PY) -m pytest -q -n 2 --dist loadfile --durations=30 $(TESTS)
+	$(PY) -m pytest -q -n 2 --dist loadfile --durations=60 $(TESTS)
 
 # The inner loop: every test but those marked slow, under 5 minutes on 2 cores; CI runs `make test`.
 test-fast: $(STAMP)
