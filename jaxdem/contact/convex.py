@@ -86,7 +86,8 @@ def _nearest(w: Array, live: Array) -> tuple[Array, Array, Array]:
 
 def overlap(pos: Array, rot: Array, va: Array, vb: Array) -> Array:
     """Whether convex A (vertices va, its frame) and convex B (vertices vb, placed in A's frame by
-    rotation rot (3, 3) and position pos (3,)) overlap: GJK's verdict (bool)."""
+    rotation rot (3, 3) and position pos (3,)) overlap: GJK's verdict (bool); a pair still undecided after MAX_ITERATIONS
+    (within round-off of touching) counts as overlapping."""
     def s_d(d):
         return _support(va, d) - (pos + rot @ _support(vb, -(rot.T @ d)))
 
