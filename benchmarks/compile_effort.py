@@ -21,19 +21,23 @@ from pathlib import Path
 
 from common import machine, write_section
 
+from jaxdem.engine import effort
+
 MARK_BEGIN, MARK_END = "<!-- compile-effort:start -->", "<!-- compile-effort:end -->"
-SCENES = {"neural": 200, "exact": 10, "sphere": 1000}  # backend -> steps per timed chunk
+# configuration -> (backend, nets, steps per timed chunk)
+SCENES = {"neural (sand)": ("neural", "sand", 200), "neural (sand-quad)": ("neural", "sand-quad", 200),
+          "exact": ("exact", None, 10), "sphere": ("sphere", None, 1000)}
 
 
-def simulation(backend: str):
-    """The cached 60-grain packing (neural, exact) or a heap of 64 spheres in a box."""
+def simulation(backend: str, nets: str | None):
+    """The cached 60-grain packing (neural under `nets`, exact) or a heap of 64 spheres in a box."""
     import numpy as np
 
     from jaxdem.engine import Scene, Simulation
     from jaxdem.scenes import scene
 
     if backend != "sphere":
-        return scene("packed", backend=backend, n=60, vertices=400, threads=2, side=0.04)
+        return scene("packed", backend=backend, n=60, vertices=400, threads=2, side=0.04, nets=nets)
     d = 0.01
     x = np.stack(np.meshgrid(*[np.arange(4)] * 3, indexing="ij"), -1).reshape(-1, 3) * 1.6 * d
     sc = Scene.paper(damping=0.3)
@@ -42,16 +46,17 @@ def simulation(backend: str):
     return Simulation(sc, dt=2e-5)
 
 
-def one(backend: str, fast: bool) -> dict:
-    """Compile seconds and median ms/step of one chunk program (this process)."""
+def one(name: str, fast: bool) -> dict:
+    """Compile seconds and median ms/step of the chunk program of configuration `name` (this
+    process)."""
     import jax
 
     from jaxdem.engine import effort
     from jaxdem.engine.programs import chunk_runner
 
-    steps = SCENES[backend]
+    backend, nets, steps = SCENES[name]
     with jax.enable_x64(True):
-        sim = simulation(backend)
+        sim = simulation(backend, nets)
         args = (sim.model, sim.state, sim.nbrs)
         low = jax.jit(chunk_runner(steps, sim.caps)).lower(*args)
         t0 = time.perf_counter()
@@ -63,13 +68,14 @@ def one(backend: str, fast: bool) -> dict:
             t0 = time.perf_counter()
             jax.block_until_ready(run(*args))
             times.append(time.perf_counter() - t0)
-    return {"backend": backend, "fast": fast, "n": sim.model.n, "compile_s": compile_s,
+    return {"backend": name, "fast": fast, "n": sim.model.n, "compile_s": compile_s,
             "ms_per_step": 1e3 * statistics.median(times) / steps}
 
 
 def measure(rounds: int) -> list[dict]:
     """Every backend, optimised and fast interleaved, `rounds` times, in fresh processes."""
-    env = dict(os.environ, JAXDEM_COMPILE_CACHE="0")
+    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+    env["JAXDEM_COMPILE_CACHE"] = "0"  # (importing jaxdem here set JAX's cache for children)
     rows = []
     for _ in range(rounds):
         for backend in SCENES:
@@ -100,22 +106,25 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", type=Path)
     p.add_argument("--rounds", type=int, default=2)
-    p.add_argument("--one", nargs=2, metavar=("BACKEND", "FAST"), help=argparse.SUPPRESS)
+    p.add_argument("--one", nargs=2, metavar=("CONFIGURATION", "FAST"), help=argparse.SUPPRESS)
     a = p.parse_args()
     if a.one:
         print(json.dumps(one(a.one[0], bool(int(a.one[1])))))
         return
     rows = measure(a.rounds)
+    work = ", ".join(f"{k} {'always' if v == float('inf') else f'{v:.0e}'}"
+                     for k, v in effort.FAST_WORK.items())
     text = (f"{MARK_BEGIN}\n## Compile effort: optimised against fast-compiled step programs\n\n"
             f"Command: `python benchmarks/compile_effort.py --rounds {a.rounds} --out docs/BENCHMARKS.md`  \n"
             f"Machine: {machine()}  \nDate: {dt.datetime.now().isoformat(timespec='minutes')}\n\n"
-            "One chunk program per backend (neural and exact: the cached packing of 60 sand "
+            "One chunk program per backend (neural, under the `sand` nets and under the default "
+            "`sand-quad`, and exact: the cached packing of 60 sand "
             "grains; spheres: 64 spheres in a box), compiled with XLA's defaults and with "
             "`jaxdem.engine.effort.FAST` (`xla_cpu_use_fusion_emitters=False`), each in a fresh "
             "process, the persistent cache off; medians of "
             f"{a.rounds} interleaved rounds. Break-even: the run length below which the compile "
-            "time saved exceeds the extra step time; the runner compiles runs of at most "
-            "`effort.FAST_WORK` = 5e4 grain-steps fast.\n\n" + table(rows) + "\n\nRaw:\n\n"
+            "time saved exceeds the extra step time; the runner compiles runs fast up to "
+            f"`effort.FAST_WORK` grain-steps by the scene's kernel family ({work}).\n\n" + table(rows) + "\n\nRaw:\n\n"
             + "\n".join(f"    {json.dumps(r)}" for r in rows) + f"\n{MARK_END}\n")
     print(text)
     if a.out:

@@ -44,7 +44,7 @@ def check_gradients(backend: str = "sphere", steps: int = 1000, nets=None, seed:
 
         args = (model0.mu, model0.kn, jnp.zeros_like(state0.v))
         t0 = time.perf_counter()
-        fast = effort.options(7 * steps * sim.model.n)  # one reverse pass, six runs for the FD
+        fast = effort.options(7 * steps * sim.model.n, sim.model)  # one reverse pass, six runs for the FD
         grad = jax.jit(jax.grad(lambda *a: f(*a)[0], argnums=(0, 1, 2)), compiler_options=fast)
         g = grad(*args)
         seconds = time.perf_counter() - t0
@@ -112,7 +112,7 @@ def calibrate_friction(target_mu: float = 0.45, start_mu: float = 0.2, backend: 
             final = run(model0.set(mu=mu, wall_mu=mu), state0)
             return final.x[0, 0] - state0.x[0, 0]
 
-        fast = effort.options((iterations + 1) * steps * sim.model.n)
+        fast = effort.options((iterations + 1) * steps * sim.model.n, sim.model)
         measured = float(jax.jit(distance, compiler_options=fast)(jnp.asarray(target_mu)))
         residual = jax.jit(jax.value_and_grad(lambda mu: distance(mu) - measured),
                            compiler_options=fast)

@@ -441,9 +441,9 @@ def test_triaxial_stress_path_isotropic_then_constant_axial_velocity():
 
 @pytest.mark.slow
 def test_cli_bench_cundall_prints_json_and_caches_the_packing(capsys):
-    """`jaxdem bench cundall`: the packed state is made once (cached; shared with the other
-    users of this packing in the suite), the timed steps exclude compilation, and the figures
-    are consistent: cundall = steps x n / seconds."""
+    """`jaxdem bench cundall`: the packed state is read once (the shipped packing, shared with
+    the other users of this packing in the suite), the timed steps exclude compilation, and the
+    figures are consistent: cundall = steps x n / seconds."""
     import json
 
     from jaxdem.cli import main
@@ -461,7 +461,7 @@ def test_cli_bench_cundall_prints_json_and_caches_the_packing(capsys):
         assert m["wall_contacts"] >= 20 and m["contacts_per_particle"] > 0.5  # settled on the floor
         path = Path(packed_grains(n=60, side=0.04, log=lambda *_: None)["path"])
         stamps.append((path, path.stat().st_mtime_ns))
-    assert stamps[0] == stamps[1]  # made once, read by the second backend
+    assert stamps[0] == stamps[1]  # not made again for the second backend
 
 
 @pytest.mark.slow
@@ -469,7 +469,7 @@ def test_packed_large_grains_are_the_reference_packing_scaled():
     """Grains of d_eq 0.1 m (the vertex sweep's) get the 1 cm packing of a box scaled alike,
     scaled by 10: settled on the floor of their box, not launched (a 10 cm settling from
     overlapping starts once flew off at 20 m/s), and the one cache entry serves both sizes.
-    The packing is the suite's shared 60 grains in a 4 cm box (made once, cached)."""
+    The packing is the suite's shared 60 grains in a 4 cm box (shipped)."""
     from jaxdem.scenes.packed import packed_grains, packed_simulation, similar_kn
 
     small = packed_grains(n=60, d_eq=0.01, side=0.04, log=lambda *_: None)
@@ -510,6 +510,48 @@ def test_a_large_packing_tiles_copies_of_a_simulated_one():
     fewer = tiled(237, 0.01, 0.08, limit=60, log=lambda *_: None)["x"]  # the 3 highest dropped
     assert len(fewer) == 237 and fewer[:, 2].max() <= np.sort(x[:, 2])[236]
     assert default_side(2400) == 0.1 and default_side(9600) == pytest.approx(0.2)
+
+
+def test_shipped_packings_are_the_cache_entries_of_their_inputs():
+    """Each shipped packing is the cache file `packed_grains` would write for the inputs it
+    records (its name is their hash), of that many grains inside that box, resting on its
+    floor; `packed_grains` reads it before the cache."""
+    import hashlib
+    import json
+
+    from jaxdem.scenes.packed import SHIPPED, packed_grains
+
+    files = sorted(SHIPPED.glob("packed_*.npz"))
+    assert len(files) >= 2
+    for f in files:
+        z = np.load(f)
+        key = json.loads(str(z["key"]))
+        assert f.name == f"packed_{hashlib.sha1(str(z['key']).encode()).hexdigest()[:12]}.npz"
+        x, side = z["x"], float(z["side"])
+        assert x.shape == (key["n"], 3) and z["q"].shape == (key["n"], 4) and side == key["side"]
+        assert np.all((x[:, :2] > 0) & (x[:, :2] < side)) and 0 < x[:, 2].min() < key["d_eq"]
+        got = packed_grains(n=key["n"], side=side, d_eq=key["d_eq"], log=lambda *_: None)
+        assert Path(got["path"]) == f and np.array_equal(got["x"], x)
+
+
+@pytest.mark.slow
+def test_a_packing_not_shipped_is_made_settled_and_cached(tmp_path, monkeypatch):
+    """Spheres rain into the box, grains replace them and settle under the sand nets; the
+    result is written to the cache once and read back from it."""
+    from jaxdem.scenes.packed import packed_grains
+
+    monkeypatch.setenv("JAXDEM_CACHE", str(tmp_path))
+    logs = []
+    made = packed_grains(n=8, side=0.025, log=logs.append)
+    assert Path(made["path"]).parent == tmp_path and any("settled" in m for m in logs)
+    x = made["x"]
+    assert np.all((x[:, :2] > 0) & (x[:, :2] < 0.025)) and 0 < x[:, 2].min() < 0.01
+    assert x[:, 2].max() < 0.03  # two layers of four: settled, not launched
+    gaps = np.linalg.norm(x[:, None] - x[None], axis=-1) + np.eye(8)
+    assert gaps.min() > 0.005  # no grain inside another
+    stamp = Path(made["path"]).stat().st_mtime_ns
+    again = packed_grains(n=8, side=0.025, log=logs.append)
+    assert np.array_equal(again["x"], x) and Path(again["path"]).stat().st_mtime_ns == stamp
 
 
 @pytest.mark.slow

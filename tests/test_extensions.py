@@ -209,8 +209,9 @@ def test_a_second_simulation_of_a_scene_compiles_nothing_and_runs_alike():
 
 
 def test_a_short_run_compiled_fast_agrees_with_the_optimised_program():
-    """A run of few grain-steps is compiled for compile speed (`engine.effort`); the program
-    compiled ahead of time for execution gives the same trajectory to round-off."""
+    """A run of few grain-steps (few by its kernels' family) is compiled for compile speed
+    (`engine.effort`); the program compiled ahead of time for execution gives the same
+    trajectory to round-off."""
     from jaxdem.engine import effort
 
     def sim():
@@ -223,6 +224,9 @@ def test_a_short_run_compiled_fast_agrees_with_the_optimised_program():
     steps = 1500
     assert effort.options(steps * 3) == effort.FAST and effort.options(None) is None
     with jax.enable_x64(True):
+        spheres = sim().model  # the threshold is the kernels' family's: spheres' is the nets' x 50
+        assert effort.options(2e5, spheres) == effort.FAST and effort.options(2e5) is None
+        assert effort.options(1e7, spheres) is None
         fast = sim()
         fast.run(steps, chunk=steps, log=lambda *_: None)  # compiled fast
         opt = sim()

@@ -2,20 +2,36 @@
 compilation, one that runs long for speed of execution.
 
 On the CPU, XLA's fusion emitters make fast code slowly: without them
-(`xla_cpu_use_fusion_emitters=False`) a step program compiles in 55-65 % of the time and runs
-up to 2.3x slower (docs/BENCHMARKS.md, compile effort). The compile time saved pays for the
-slower steps up to about 7e4 grain-steps (neural), 6e6 (spheres) and always (exact: the host
-dominates), so the runner compiles runs of at most `FAST_WORK` grain-steps fast, and the
-set-up evaluation, run once, always. Results agree to round-off (tests/test_extensions.py).
+(`xla_cpu_use_fusion_emitters=False`) a step program compiles in about half the time, and its
+steps run as fast for spheres at a few dozen grains, for exact geometry (the host dominates) and
+for the nets that correct the ray quadrature, but up to three times slower for the plain MLP nets
+(docs/BENCHMARKS.md, compile effort). So the runner compiles a run fast while the compile time
+saved pays for its slower steps: up to `FAST_WORK[family]` grain-steps, by the family of the
+scene's contact kernels. The set-up evaluation, run once, is always compiled fast. Results
+agree to round-off (tests/test_extensions.py).
 """
 
 from __future__ import annotations
 
+import math
+
 FAST: dict = {"xla_cpu_use_fusion_emitters": False}
-FAST_WORK = 50_000  # grain-steps
+# grain-steps up to which compiling fast saves time (the break-evens of the compile-effort
+# benchmark, rounded down); a scene of several families takes the smallest
+FAST_WORK: dict[str, float] = {"neural": 1e5, "hybrid": 1e5, "sphere": 5e6, "exact": math.inf}
 
 
-def options(work: float | None) -> dict | None:
+def options(work: float | None, model=None) -> dict | None:
     """XLA compiler options for a program that will advance `work` grain-steps in all (None:
-    unknown, e.g. a benchmark compiling ahead of time: optimised)."""
-    return FAST if work is not None and work <= FAST_WORK else None
+    unknown, e.g. a benchmark compiling ahead of time: optimised) of the scene of `model` (its
+    kernels' families set the threshold; None: the nets')."""
+    return FAST if work is not None and work <= limit(model) else None
+
+
+def limit(model=None) -> float:
+    """The grain-steps up to which a program of `model` is compiled fast: the smallest
+    threshold of its pair and wall kernels' families (no contacts: spheres')."""
+    if model is None:
+        return FAST_WORK["neural"]
+    found = [f for f in (model.pp_backend, model.pb_backend) if f]
+    return min((FAST_WORK.get(f, FAST_WORK["neural"]) for f in found), default=FAST_WORK["sphere"])

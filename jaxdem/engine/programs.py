@@ -34,14 +34,14 @@ def chunk_program(steps: int, caps: tuple, args: tuple, work: float | None):
     program."""
     key = (steps, caps, jax.tree.structure(args),
            tuple((a.shape, str(a.dtype)) for a in jax.tree.leaves(args)))
-    fast = effort.options(work) is not None
+    fast = effort.options(work, args[0]) is not None
     found = [k for k in ((key, False), (key, True)) if k in _CHUNKS and (fast or not k[1])]
     if found:
         _CHUNKS.move_to_end(found[0])
         return _CHUNKS[found[0]], 0.0
     t0 = time.perf_counter()
     _CHUNKS[key, fast] = jax.jit(chunk_runner(steps, caps)).lower(*args).compile(
-        compiler_options=effort.options(work))
+        compiler_options=effort.options(work, args[0]))
     seconds = time.perf_counter() - t0
     if len(_CHUNKS) > _CHUNKS_KEPT:
         _CHUNKS.popitem(last=False)

@@ -236,7 +236,7 @@ class Simulation:
         check_differentiable(self.model)
         with jax.enable_x64(self.dtype == jnp.float64):
             fwd = jax.jit(rollout, static_argnums=(3, 4, 5, 6),
-                          compiler_options=effort.options(steps * self.model.n))
+                          compiler_options=effort.options(steps * self.model.n, self.model))
             for _ in range(20):
                 final, nbrs, need = fwd(*self._placed(self.model, self.state, self.nbrs), steps,
                                         self.caps, False, fixed)

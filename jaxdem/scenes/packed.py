@@ -5,7 +5,10 @@ Made in two passes, both with this engine (at 1 cm; other sizes are scaled): sph
 (analytic sphere backend, light damping, cheap), then sand grains with uniform random orientations replace them
 and settle under gravity with the shipped neural nets. Positions and quaternions are cached in
 an .npz keyed by every input (written atomically); the mesh resolution is not part of the key,
-so the 400- and 5000-vertex benchmarks share one packing of the same grain.
+so the 400- and 5000-vertex benchmarks share one packing of the same grain. The packings the
+benchmarks and tests use (60 grains in a 4 cm box, 2400 in the paper's 10 cm box) are shipped
+in `packings/` (made by `ship`), so that a fresh machine does not spend minutes (60 grains) to
+an hour (2400) making them.
 """
 
 from __future__ import annotations
@@ -13,7 +16,9 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shutil
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -25,6 +30,7 @@ from .registry import register_scene
 VERSION = 2
 REFERENCE_D = 0.01  # m: the grain size packings are made at (the paper's)
 SIMULATED = 2400  # grains: larger packings tile copies of a simulated one
+SHIPPED = Path(__file__).parent / "packings"  # packings made by `ship`, read before the cache
 
 
 def _box_scene(side: float, height: float, damping: float = 0.7):
@@ -74,7 +80,7 @@ def _settle_grains(x: np.ndarray, q: np.ndarray, d_eq: float, side: float, log) 
 
 
 def packed_grains(n: int = 2400, d_eq: float = 0.01, side: float = 0.1, seed: int = 0,
-                  log=print) -> dict:
+                  log=print, shipped: bool = True) -> dict:
     """Positions (n, 3), quaternions (n, 4) and the box side of n settled sand grains. Grains of
     another size get the packing of REFERENCE_D grains in a box scaled alike, scaled up: under
     F = kn V A at the paper's kn the overlaps of a settling start store an energy per mass that
@@ -90,7 +96,10 @@ def packed_grains(n: int = 2400, d_eq: float = 0.01, side: float = 0.1, seed: in
         return {"x": k * ref["x"], "q": ref["q"], "side": side, "path": ref["path"]}
     key = json.dumps({"n": n, "d_eq": d_eq, "side": side, "seed": seed, "version": VERSION},
                      sort_keys=True)
-    path = cache_dir() / f"packed_{hashlib.sha1(key.encode()).hexdigest()[:12]}.npz"
+    name = f"packed_{hashlib.sha1(key.encode()).hexdigest()[:12]}.npz"
+    path = cache_dir() / name
+    if shipped and (SHIPPED / name).exists():
+        path = SHIPPED / name
     if path.exists():
         z = np.load(path)
         return {"x": z["x"], "q": z["q"], "side": float(z["side"]), "path": str(path)}
@@ -104,6 +113,14 @@ def packed_grains(n: int = 2400, d_eq: float = 0.01, side: float = 0.1, seed: in
     np.savez(tmp, x=x, q=q, side=side, key=key)
     os.replace(tmp, path)
     return {"x": x, "q": q, "side": side, "path": str(path)}
+
+
+def ship(n: int, side: float, seed: int = 0, log=print) -> Path:
+    """Make the packing of n 1-cm grains in a box of `side` (the cache's, else made now, not a
+    shipped one) and copy it into `packings/`; returns its path there."""
+    made = Path(packed_grains(n=n, side=side, seed=seed, log=log, shipped=False)["path"])
+    SHIPPED.mkdir(exist_ok=True)
+    return Path(shutil.copyfile(made, SHIPPED / made.name))
 
 
 def _stderr(*args) -> None:
