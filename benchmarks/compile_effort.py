@@ -124,7 +124,10 @@ def main() -> None:
             "process, the persistent cache off; medians of "
             f"{a.rounds} interleaved rounds. Break-even: the run length below which the compile "
             "time saved exceeds the extra step time; the runner compiles runs fast up to "
-            f"`effort.FAST_WORK` grain-steps by the scene's kernel family ({work}).\n\n" + table(rows) + "\n\nRaw:\n\n"
+            f"`effort.FAST_WORK` grain-steps by the scene's kernel family ({work}): below the "
+            "break-evens measured (the nets' is the `sand` nets', 1.8e5 to 4.8e5 over two runs "
+            "of this command on 2026-12-25); exact geometry's steps are the host's, equal within "
+            "its noise, so it always compiles fast.\n\n" + table(rows) + "\n\nRaw:\n\n"
             + "\n".join(f"    {json.dumps(r)}" for r in rows) + f"\n{MARK_END}\n")
     print(text)
     if a.out:
