@@ -235,7 +235,8 @@ class Recorder:
                    disable=not self.progress_bar or done >= total)
         for k in range(done, total):
             t0 = time.perf_counter()
-            self.sim.run(self.every, chunk=self.every, log=self.log)
+            self.sim.run(self.every, chunk=self.every, log=self.log,
+                         work=(total - k) * self.every * self.sim.model.n)
             jax.block_until_ready(self.sim.state.x)
             took = time.perf_counter() - t0
             self.progress["seconds"] += took

@@ -232,6 +232,10 @@ def test_a_short_run_compiled_fast_agrees_with_the_optimised_program():
         opt = sim()
         assert opt.compile(steps) > 0  # ahead of time: a second, optimised program
         opt.run(steps, chunk=steps, log=lambda *_: None)  # runs it
+        from jaxdem.engine import programs
+
+        sim().run(7, chunk=7, log=lambda *_: None, work=1e9)  # a few steps of a long run
+        assert [fast for (key, fast) in programs._CHUNKS if key[0] == 7] == [False]
     assert int(fast.state.step) == int(opt.state.step) == steps
     np.testing.assert_allclose(np.asarray(fast.state.x), np.asarray(opt.state.x), rtol=0, atol=1e-15)
     np.testing.assert_allclose(np.asarray(fast.state.v), np.asarray(opt.state.v), rtol=1e-9, atol=1e-15)

@@ -179,9 +179,12 @@ class Simulation:
             self._chunk_fn(chunk)
         return self.compile_seconds - before
 
-    def run(self, steps: int, chunk: int = 1000, progress: bool = False, log=print) -> dict:
+    def run(self, steps: int, chunk: int = 1000, progress: bool = False, log=print,
+            work: float | None = None) -> dict:
         """Advance `steps` steps in chunks; returns per-step series (energy terms, contact counts,
-        maximum speed) as NumPy arrays."""
+        maximum speed) as NumPy arrays. `work`: the grain-steps of the whole run this call is
+        part of (default: this call's), which sets how hard its program is compiled
+        (`engine.effort`): a long run advanced a few steps per call still gets optimised code."""
         from tqdm import tqdm
 
         series: dict[str, list] = {}
@@ -190,7 +193,8 @@ class Simulation:
         with jax.enable_x64(self.dtype == jnp.float64):
             while done < steps:
                 k = min(chunk, steps - done)
-                (state, nbrs, rows), out = self._chunk_fn(k, steps * self.model.n)(
+                (state, nbrs, rows), out = self._chunk_fn(
+                    k, steps * self.model.n if work is None else work)(
                     *self._placed(self.model, self.state, self.nbrs))
                 need = {b: int(np.max(out[f"need_{b}"])) for b in self.capacity}
                 overflow = self.nbrs is not None and bool(nbrs.did_buffer_overflow)

@@ -53,7 +53,7 @@ def _rain_spheres(n: int, d: float, side: float, rng: np.random.Generator, log) 
     sc.add_spheres(d, lattice)
     sim = Simulation(sc, dt=2e-5)
     for _ in range(50):
-        out = sim.run(1000, chunk=1000, log=log)
+        out = sim.run(1000, chunk=1000, log=log, work=50 * 1000 * n)
         if out["max_speed"][-1] < 0.05:
             break
     log(f"spheres settled: max speed {out['max_speed'][-1]:.2e} m/s at t = {float(sim.state.t):.3f} s")
@@ -71,7 +71,7 @@ def _settle_grains(x: np.ndarray, q: np.ndarray, d_eq: float, side: float, log) 
     sc.add_particles(sand(400), d_eq, x, q)
     sim = Simulation(sc, dt=1e-5, nets=pretrained("sand"))
     for _ in range(10):
-        out = sim.run(1000, chunk=1000, log=log)
+        out = sim.run(1000, chunk=1000, log=log, work=10 * 1000 * len(x))
         log(f"grains: t = {float(sim.state.t):.3f} s, max speed {out['max_speed'][-1]:.2e} m/s, "
             f"{out['contacts_pp'][-1] / len(x):.2f} contacts per grain")
         if out["max_speed"][-1] < 0.02:
