@@ -74,7 +74,7 @@ def memory_per_step(backend: str = "sphere", steps: tuple[int, int] = (200, 400)
     """Temporary memory (bytes) of the compiled reverse pass, per step, from XLA's memory
     analysis at two run lengths: with the step checkpointed and without. The programs are
     compiled fast (`engine.effort`): their buffers are those of the optimised ones (spheres:
-    739 and 6263 bytes per step either way) in 85 % of the time."""
+    739 and 6263 bytes per step either way) in 84 % of the time."""
     from .engine.rollout import rollout
 
     out = {}
