@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from jaxdem.quaternions import quat_to_matrix
-from jaxdem.engine import Scene, Simulation, SimulationError, critical_dt
+from jaxdem.engine import Scene, Simulation, SimulationError, critical_dt, programs
 from jaxdem.nets import pretrained
 from jaxdem.shapes import sand
 
@@ -148,12 +148,21 @@ def test_neighbour_overflow_is_reallocated_and_rerun():
         sc.add_spheres(D, x)
         sc.add_box((-D, -D, 0), (6 * D, 6 * D, 20 * D))
         return Simulation(sc, dt=2e-5)
-    logs = []
+    logs, histories = [], []
+    chunk_program = programs.chunk_program
+
+    def spy(steps, caps, args, work):  # each chunk's springs and its list's slots
+        histories.append((args[1].hist_ij.shape, args[2].idx.shape))
+        return chunk_program(steps, caps, args, work)
     sim = build()
     sim.nbrs = sim.allocate_neighbours(sim.state.x, 0)  # no spare capacity: apart, there are no pairs
     assert sim.nbrs.idx.shape[1] == 0
-    sim.run(3000, chunk=1000, log=logs.append)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(programs, "chunk_program", spy)
+        sim.run(3000, chunk=1000, log=logs.append)
     assert any("overflowed" in m for m in logs)
+    # the springs are carried onto every new list at once: one program per list size, not two
+    assert len(histories) > 3 and all(h == i for h, i in histories)
     ref = build()
     ref.nbrs = ref.allocate_neighbours(ref.state.x, 4000)
     ref.run(3000, chunk=1000, log=logs.append)

@@ -1,8 +1,8 @@
 """The runner's compiled programs, shared by every Simulation of the process: the set-up
-evaluation, the chunk runners (a bounded cache by signature), and the jax-md neighbour functions
-their lists carry (one set per box, cutoff, skin and dtype), so that equal scenes have equal
-program signatures and a second Simulation of a scene compiles nothing. How hard XLA works on
-each program is `effort`'s choice."""
+evaluation, the springs' carry onto a reallocated list, the chunk runners (a bounded cache by
+signature), and the jax-md neighbour functions their lists carry (one set per box, cutoff, skin
+and dtype), so that equal scenes have equal program signatures and a second Simulation of a
+scene compiles nothing. How hard XLA works on each program is `effort`'s choice."""
 
 from __future__ import annotations
 
@@ -20,6 +20,8 @@ from .step import carry_history, evaluate, step
 # one compiled evaluation per signature (Model structure, shapes, capacities); it runs once per
 # set-up, so it is compiled for compile speed
 evaluate_program = jax.jit(evaluate, static_argnums=3, compiler_options=effort.FAST)
+# the springs carried onto a reallocated list's slots, once per reallocation: compiled fast
+carry_program = jax.jit(carry_history, static_argnums=2, compiler_options=effort.FAST)
 # compiled chunk runners by signature and effort, least recently used first
 _CHUNKS: OrderedDict = OrderedDict()
 _CHUNKS_KEPT = 16

@@ -112,6 +112,21 @@ class Simulation:
         self._nbr_fn = fn
         return fn, self.allocate_neighbours(self.state.x, self.model.n)
 
+    @property
+    def nbrs(self):
+        """The neighbour list (None: no pair kernels)."""
+        return self._nbrs
+
+    @nbrs.setter
+    def nbrs(self, nl) -> None:
+        """Set the list and carry the pair springs and kernel memories onto its slots now, so
+        that a chunk always starts from a history of its list's size: otherwise the first chunk
+        after every reallocation would compile a program of its own."""
+        self._nbrs = nl
+        if nl is not None and self.state.hist_ij.shape != nl.idx.shape:
+            with jax.enable_x64(self.dtype == jnp.float64):
+                self.state = programs.carry_program(self.state, nl.idx, self.model.n)
+
     def allocate_neighbours(self, x, extra: int):
         """A neighbour list of positions x with at least `extra` spare pair slots."""
         origin = jnp.asarray(self.domain[0], self.dtype)
