@@ -1,5 +1,6 @@
 """The extension points through the public API: a geometry kernel, a contact-law part and a
-wall controller registered by a user; the contact rows a step returnsand the compile cache's key."""
+wall controller registered by a user; the contact rows a step returns; the compile cache's key
+and the compile effort."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ from jaxdem.contact import sphere as sphere_geometry
 from jaxdem.contact.kernels import KERNELS, PairBatch, kernel
 from jaxdem.contact.rows import geometry
 from jaxdem.engine import Scene, Simulation, law, walls
-from jaxdem.shapes import sphere
+from jaxdem.shapes import sand, sphere
 
 D = 0.01
 
@@ -227,6 +228,9 @@ def test_a_short_run_compiled_fast_agrees_with_the_optimised_program():
         spheres = sim().model  # the threshold is the kernels' family's: spheres' is the nets' x 50
         assert effort.options(2e5, spheres) == effort.FAST and effort.options(2e5) is None
         assert effort.options(1e7, spheres) is None
+        grain = Scene().add_particles(sand(400), D, [[0.0, 0.0, 0.6 * D]]).add_wall((0, 0, 0), (0, 0, 1))
+        exact = Simulation(grain, dt=1e-6, backend="exact", workers=1).model
+        assert effort.options(None, exact) == effort.FAST  # steps as fast either way: always fast
         fast = sim()
         fast.run(steps, chunk=steps, log=lambda *_: None)  # compiled fast
         opt = sim()

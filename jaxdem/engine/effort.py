@@ -22,10 +22,12 @@ FAST_WORK: dict[str, float] = {"neural": 1e5, "hybrid": 1e5, "sphere": 5e6, "exa
 
 
 def options(work: float | None, model=None) -> dict | None:
-    """XLA compiler options for a program that will advance `work` grain-steps in all (None:
-    unknown, e.g. a benchmark compiling ahead of time: optimised) of the scene of `model` (its
-    kernels' families set the threshold; None: the nets')."""
-    return FAST if work is not None and work <= limit(model) else None
+    """XLA compiler options for a program that will advance `work` grain-steps in all of the
+    scene of `model` (its kernels' families set the threshold; None: the nets'). Unknown work
+    (None, e.g. compiling ahead of time) gets an optimised program, unless the scene's steps
+    run as fast either way (a threshold of infinity: exact geometry)."""
+    lim = limit(model)
+    return FAST if lim == math.inf or (work is not None and work <= lim) else None
 
 
 def limit(model=None) -> float:

@@ -187,8 +187,9 @@ class Simulation:
         return run
 
     def compile(self, chunk: int) -> float:
-        """Compile the runner for chunks of `chunk` steps now (ahead of time, optimised for
-        execution); returns seconds."""
+        """Compile the runner for chunks of `chunk` steps now (ahead of time: optimised for
+        execution, unless the scene's steps run as fast either way, `engine.effort`); returns
+        seconds."""
         before = self.compile_seconds
         with jax.enable_x64(self.dtype == jnp.float64):
             self._chunk_fn(chunk)
