@@ -17,6 +17,7 @@ from __future__ import annotations
 import time
 
 from collections.abc import Sequence
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -44,15 +45,26 @@ def ensemble(run, model: Model, state: State, devices: int | Sequence | None = N
     values = tuple(jnp.asarray(fields[k], model.get(k).dtype) for k in names)
     if len({v.shape[0] for v in values}) != 1:
         raise ValueError("every field needs the same number of members")
+    mesh = None if devices is None else member_mesh(devices, values[0].shape[0])
+    return _ensemble(run, names, None if mesh is None or mesh.size == 1 else mesh, model, state,
+                     values)
 
-    def members(m: Model, s: State, vals: tuple) -> State:
-        if isinstance(run, Rollout):
-            return run.members(m, names, vals, s)
-        return jax.vmap(lambda v: run(m.set(**dict(zip(names, v))), s))(vals)
 
-    if devices is None:
+def _members(run, names: tuple[str, ...], m: Model, s: State, vals: tuple) -> State:
+    if isinstance(run, Rollout):
+        return run.members(m, names, vals, s)
+    return jax.vmap(lambda v: run(m.set(**dict(zip(names, v))), s))(vals)
+
+
+@partial(jax.jit, static_argnums=(0, 1, 2))
+def _ensemble(run, names: tuple[str, ...], mesh: Mesh | None, model: Model, state: State,
+              values: tuple) -> State:
+    """The members as one program (called outside jit, their set-up would otherwise run op by
+    op, each op a program of its own; under an outer jit it is inlined), split over `mesh`
+    (None: one device)."""
+    members = partial(_members, run, names)
+    if mesh is None:
         return members(model, state, values)
-    mesh = member_mesh(devices, values[0].shape[0])
     each, split = PartitionSpec(), PartitionSpec("members")  # model and state on every device
     return jax.shard_map(members, mesh=mesh, in_specs=(each, each, split), out_specs=split,
                          check_vma=False)(model, state, values)

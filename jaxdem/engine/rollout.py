@@ -123,6 +123,12 @@ def members_rollout(model: Model, names: tuple[str, ...], values: tuple, state: 
     return states, nbrs, need
 
 
+# a Rollout's run as one program where it is called (or differentiated) outside jit: op by op,
+# its set-up and transposes would each compile a program of their own (under an outer jit it
+# is inlined; compiler options are the outer program's, so none are set here)
+_compiled = jax.jit(rollout, static_argnums=(3, 4, 5, 6))
+
+
 @dataclass(frozen=True, eq=False)  # hashed by identity: it holds arrays
 class Rollout:
     """A run of `steps` steps on fixed neighbour slots and buffers (`Simulation.rollout`): a
@@ -139,8 +145,8 @@ class Rollout:
     drift: float = float("inf")
 
     def __call__(self, model: Model, state: State) -> State:
-        final, _, need = rollout(model, state, self.nbrs, self.steps, self.caps, self.remat,
-                                 self.fixed)
+        final, _, need = _compiled(model, state, self.nbrs, self.steps, self.caps, self.remat,
+                                   self.fixed)
         return final.replace(stats={**final.stats, "overflow": overflowed(need, self.caps, self.drift)})
 
     def members(self, model: Model, names: tuple[str, ...], values: tuple, state: State) -> State:
