@@ -29,10 +29,11 @@ from jaxdem.nets.bundle import PRETRAINED_DIR  # noqa: E402
 MARK_BEGIN, MARK_END = "<!-- nets-pretrained:begin -->", "<!-- nets-pretrained:end -->"
 TARGET = {("sand", "pp"): (99.0, 5e-3), ("sand", "pb"): (99.8, 1.5e-3),
           ("sand-patch", "pp"): (99.0, 5e-3), ("sand-patch", "pb"): (99.8, 1.5e-3),
-          ("sphere", "pp"): (99.7, None), ("bolt", "pp"): (97.5, 1.5e-2)}
-NAMES = ("sphere", "sand", "bolt", "sand-fast", "sand-patch", "sand-fast-patch")
+          ("sphere", "pp"): (99.7, None), ("bolt", "pp"): (97.5, 1.5e-2),
+          ("bolt-wide", "pp"): (97.5, 1.5e-2)}
+NAMES = ("sphere", "sand", "bolt", "sand-fast", "sand-patch", "sand-fast-patch", "bolt-wide")
 # other nets on the base shape's data (training/pretrained.py VARIANTS and PATCHED)
-BASE = {"sand-fast": "sand", "sand-patch": "sand", "sand-fast-patch": "sand"}
+BASE = {"sand-fast": "sand", "sand-patch": "sand", "sand-fast-patch": "sand", "bolt-wide": "bolt"}
 ORDER = ["data_pp_s1", "data_pb_s1", "data_pp_t1001", "data_pb_t1001", "data_pp_shallow_s3",
          "data_pp_shallow_t1002", "guide", "data_pp_guided", "train_pp", "train_pb", "evaluate",
          "evaluate_shallow"]

@@ -20,7 +20,8 @@ SHAPES = {"sphere": lambda: sphere(400), "sand": lambda: sand(400, seed=0), "bol
           "sand-patch": lambda: sand(400, seed=0),  # patch regressors for states at rest
           "sand-fast-patch": lambda: sand(400, seed=0),
           "sand-quad": lambda: sand(400, seed=0),  # regressors correcting the ray quadrature
-          "sand-fast-quad": lambda: sand(400, seed=0)}
+          "sand-fast-quad": lambda: sand(400, seed=0),
+          "bolt-wide": lambda: bolt(1000)}  # the bolt's regressor twice as wide
 CLIPPED = {"sand-quad", "sand-fast-quad"}  # no wall model: the scenes clip walls exactly
 # Bounds on 2,000 fresh pp / 1,000 pb samples: the full-size test set's metrics (docs/BENCHMARKS.md)
 # minus a few standard errors of a sample this small.
@@ -33,11 +34,12 @@ FLOORS = {"sphere": {"pp": (99.0, 3e-3), "pb": (99.2, 1.5e-3)},
           "sand-patch": {"pp": (98.4, 9e-3), "pb": (99.5, 1.5e-3)},
           "sand-fast-patch": {"pp": (98.4, 1.3e-2), "pb": (99.5, 4e-3)},
           "sand-quad": {"pp": (98.4, 9e-3)},
-          "sand-fast-quad": {"pp": (98.4, 1.2e-2)}}
+          "sand-fast-quad": {"pp": (98.4, 1.2e-2)},
+          "bolt-wide": {"pp": (98.0, 2.1e-2), "pb": (99.5, 2e-3)}}
 
 
 def test_all_shipped_and_small():
-    assert available_pretrained() == ["bolt", "sand", "sand-fast", "sand-fast-patch",
+    assert available_pretrained() == ["bolt", "bolt-wide", "sand", "sand-fast", "sand-fast-patch",
                                       "sand-fast-quad", "sand-patch", "sand-potential",
                                       "sand-quad", "sphere", "sphere-hull"]
     size = sum(f.stat().st_size for f in PRETRAINED_DIR.rglob("*") if f.is_file())
@@ -138,11 +140,11 @@ def test_shipped_nets_are_found_by_shape():
     from jaxdem.nets.bundle import pretrained_for
 
     # a mesh gets the nets shipped as its default: the accurate quadrature tier for sand, GJK
-    # deciding the unsure verdicts for the sphere
+    # deciding the unsure verdicts for the sphere, the wide regressor for the bolt
     assert [pretrained_for(make()) for make in SHAPES.values()] == \
-        ["sphere-hull", "sand-quad", "bolt", "sphere-hull"] + ["sand-quad"] * 6
+        ["sphere-hull", "sand-quad", "bolt-wide", "sphere-hull"] + ["sand-quad"] * 6 + ["bolt-wide"]
     assert [n for n in available_pretrained() if pretrained(n).meta.get("default")] == \
-        ["sand-quad", "sphere-hull"]
+        ["bolt-wide", "sand-quad", "sphere-hull"]
     assert pretrained_for(sand(400, seed=1)) is None  # another grain: no nets
 
 
@@ -154,7 +156,7 @@ def test_shipped_nets_accept_their_mesh_rebuilt_with_rounding_noise(rebuilt):
     nets = pretrained("bolt")
     near, far = rebuilt(nets.shape), rebuilt(nets.shape, shift=1e-6)
     nets.check_shape(near)
-    assert pretrained_for(near) == "bolt" and nets.matches(near, near, 1.0)
+    assert pretrained_for(near) == "bolt-wide" and nets.matches(near, near, 1.0)
     with pytest.raises(ValueError, match="nets were trained for shape"):
         nets.check_shape(far)
     assert pretrained_for(far) is None and not nets.matches(far, far, 1.0)

@@ -78,14 +78,21 @@ PATCHED = {
     "sand-fast-quad": ("sand-fast", None, [
         "--epochs", "80", "--batch-size", "512", "--lr", "3e-3", "--patience", "10",
         "--reg-width", "64", "--reg-depth", "3", "--huber-delta", "0.1",
-        "--relative-floor", "0.003", "--quad", "8", "--quad-coarse", "7", "--quad-newton", "1"])}
+        "--relative-floor", "0.003", "--quad", "8", "--quad-coarse", "7", "--quad-newton", "1"]),
+    # the bolt's classifier and wall nets with a regressor twice as wide (256 x 5), trained on
+    # the paper data and the shallow sampler's (patch features mislead on a mesh that is not
+    # star-shaped: docs/BENCHMARKS.md)
+    "bolt-wide": ("bolt", "bolt", [
+        "--epochs", "50", "--batch-size", "512", "--lr", "2e-3", "--patience", "10",
+        "--reg-width", "256", "--reg-depth", "5", "--huber-delta", "0.1"])}
 SHALLOW = {"pp_shallow_s3": (3, 300_000), "pp_shallow_t1002": (1002, 50_000)}
 # the same nets with their unsure pp verdicts decided by GJK (convex meshes; docs/PHYSICS.md §4,
 # "Contact by GJK"): no training, the shipped tier they copy
 HULLS = {"sphere-hull": "sphere"}
 # the nets a scene of their mesh gets when it names none (meta.json "default"): the accurate
-# quadrature tier for sand (force error within 5 % of exact geometry on dense states)
-DEFAULT = {"sand-quad", "sphere-hull"}
+# quadrature tier for sand (force error within 5 % of exact geometry on dense states), the
+# wide regressor for the bolt
+DEFAULT = {"sand-quad", "sphere-hull", "bolt-wide"}
 
 
 def data_dir(name: str, part: str) -> Path:
