@@ -182,16 +182,20 @@ STATES = {"packed": "packed", "settled": "settled", "collapse": "collapse",
 def state_scene(state: str, backend: str, tolerance: float = 0.0, n: int = 2400,
                 vertices: int = 400, threads: int | None = None, dt: float = 1e-5,
                 d_eq: float = 0.01, side: float = 0.1, nets: str | None = None,
-                dtype: str = "float64"):
+                dtype: str = "float64", grain: str = "sand"):
     """A Simulation of `backend` at one of the benchmarks' dense states: "packed" (the cached
     packing, at rest under the nets), "settled" (that packing at rest under exact geometry,
     `jaxdem.scenes.settled`), "collapse" (the packing flowing out of its opened box,
     `jaxdem.scenes.flow`) or "triaxial" (the paper-size dense specimen in shear,
-    `scenarios.triaxial.sheared`; n, vertices, d_eq and side are its own)."""
+    `scenarios.triaxial.sheared`; n, vertices, d_eq and side are its own). `grain`: a grain
+    other than sand, packed (state "packed" only; `jaxdem.scenes.packed.grain_shape`)."""
     from .scenes import scene
 
     if state not in STATES:
         raise ValueError(f"unknown state {state!r}: use {', '.join(STATES)}")
+    if grain != "sand" and state != "packed":
+        raise ValueError(f"the {state} state is of sand grains; {grain} grains are packed: "
+                         f"use --state packed")
     threads = threads or len(os.sched_getaffinity(0))
     if state == "triaxial":
         import scenarios  # noqa: F401  (registers the specimen in shear)
@@ -201,6 +205,8 @@ def state_scene(state: str, backend: str, tolerance: float = 0.0, n: int = 2400,
     if dtype != "float64" and state != "packed":
         raise ValueError(f"dtype {dtype} is measured on the packed state: use --state packed")
     extra = {} if dtype == "float64" else {"dtype": float_type(dtype)}
+    if grain != "sand":
+        extra["grain"] = grain
     return scene(STATES[state], backend=backend, n=n, vertices=vertices, threads=threads, dt=dt,
                  nets=nets, d_eq=d_eq, side=side, tolerance=tolerance, **extra)
 
@@ -220,17 +226,35 @@ def fidelity(nets: str = "sand", state: str = "settled", threads: int | None = N
     """`jaxdem bench fidelity`: the nets (as the scenarios run them: exact geometry only for
     contacts beyond their training range), or another pure-JAX backend ("quadrature"), against
     exact geometry on every candidate pair and wall row of one dense state (`state_scene`; n,
-    d_eq, side: its packing's), by `jaxdem.nets.fidelity.compare`."""
+    d_eq, side: its packing's), by `jaxdem.nets.fidelity.compare`. Nets of another grain than
+    sand are audited on a packing of their own grain."""
     import jax
 
     threads = threads or len(os.sched_getaffinity(0))
     with jax.enable_x64(True):
-        kw = dict(threads=threads, n=n, d_eq=d_eq, side=side)
+        kw = dict(threads=threads, n=n, d_eq=d_eq, side=side, grain=nets_grain(nets, backend))
         ref = state_scene(state, "exact", **kw)
         sim = state_scene(state, backend, nets=nets if backend == "neural" else None, **kw)
         out = against_exact(sim, ref)
     return {"state": state, "nets": nets if backend == "neural" else backend, "backend": backend,
             **out}
+
+
+def nets_grain(nets: str, backend: str = "neural") -> str:
+    """The grain a fidelity audit packs for `nets`: "sand" for sand's mesh (the cached sand
+    packings, and any backend but the nets), else the name of the shipped nets of that mesh's
+    name (`jaxdem.scenes.packed.grain_shape`)."""
+    from .nets import load_nets
+    from .scenes.packed import grain_shape
+    from .shapes import sand
+
+    shape = load_nets(nets).shape if backend == "neural" else sand(400)
+    if shape.same_mesh(sand(400)):
+        return "sand"
+    if not grain_shape(shape.name).same_mesh(shape):
+        raise ValueError(f"no packing of the grain of {nets}: packed states are of sand or of a "
+                         f"grain with shipped nets of its name; pass nets of one of those")
+    return shape.name
 
 
 def against_exact(sim, ref) -> dict:

@@ -1,6 +1,7 @@
 """On-disk caches: the folder ($JAXDEM_CACHE, else ~/.cache/jaxdem) that holds packed states and
 JAX's persistent cache of compiled programs, so a scene compiled once (in any process) starts
-at once the next time. JAXDEM_COMPILE_CACHE=0 turns the program cache off; a program cache the
+at once the next time (JAX keeps no program that calls the host: exact geometry's compile in
+each process). JAXDEM_COMPILE_CACHE=0 turns the program cache off; a program cache the
 user configured for JAX (JAX_COMPILATION_CACHE_DIR) is left as it is."""
 
 from __future__ import annotations

@@ -166,7 +166,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "geometry per tolerance on a dense state (Cundall number, fraction "
                         "evaluated, force errors against exact); fidelity: the nets against "
                         "exact geometry on every candidate of a dense state (flag, volume, force "
-                        "and normal errors, by overlap depth); shard: one scene's pair work split "
+                        "and normal errors, by overlap depth; nets of another grain than sand, "
+                        "such as bolt, on a packing of that grain); shard: one scene's pair work split "
                         "over devices, seconds per step and the difference from one device "
                         "(strong and weak scaling)")
     b.add_argument("--contact", choices=["regressor", "potential", "exact", "hybrid", "quadrature"],

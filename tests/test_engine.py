@@ -332,20 +332,29 @@ def test_cli_drop_writes_metrics(backend, steps, tmp_path):
 def test_contacts_beyond_the_nets_training_range_are_counted_and_given_exact_geometry():
     """A soft, fast collision drives the grains' inner spheres into each other. Every such
     evaluation is counted and reported; the exact fallback resolves them (energy kept and the
-    state equal to an exact run's), while the nets alone (fallback=None) extrapolate badly."""
-    def collide(backend, fallback, logs):
+    state equal to an exact run's), while the nets alone (fallback=None) extrapolate badly.
+    The fallback's buffer starts empty: a gentle collision runs a program with no host call
+    (which JAX's persistent cache keeps), the first deep step overflows it and its chunk is run
+    again, as a run with the buffer sized from the start runs it."""
+    def collide(backend, fallback, logs, capacity=None):
         sc = Scene(gravity=(0, 0, 0), kn=1e11, damping=0.0, kt=0.0)
         sc.add_particles(sand(400), D, [[0, 0, 0], [1.0 * D, 0, 0]],
                          velocities=[[2.0, 0, 0], [-2.0, 0, 0]])
-        sim = Simulation(sc, dt=1e-6, backend=backend, fallback=fallback)
+        sim = Simulation(sc, dt=1e-6, backend=backend, fallback=fallback, capacity=capacity)
         out = sim.run(2000, chunk=1000, log=logs.append)
         e = out["kinetic"] + out["elastic"]
         return out["out_of_range"], np.max(np.abs(e / e[0] - 1)), np.asarray(sim.state.v[1])
+
+    def host_calls() -> bool:  # the last chunk program run calls the host
+        return "callback" in next(reversed(programs._CHUNKS.values())).as_text()
 
     logs = []
     deep, drift, v = collide("neural", "exact", logs)
     assert deep.sum() > 0 and deep[:50].sum() == 0  # none before the grains got close
     assert any("beyond the nets' training range" in m and "exact geometry" in m for m in logs)
+    assert any("buffer overflow (fallback)" in m for m in logs) and host_calls()
+    _, _, v_sized = collide("neural", "exact", [], capacity={"fallback": 16})
+    np.testing.assert_allclose(v, v_sized, rtol=1e-8)  # round-off of other buffer sizes
     _, drift_exact, v_exact = collide("exact", "exact", [])
     assert drift < 5e-3 and drift_exact < 1e-4
     np.testing.assert_allclose(v, v_exact, atol=0.01 * np.linalg.norm(v_exact))
@@ -354,6 +363,7 @@ def test_contacts_beyond_the_nets_training_range_are_counted_and_given_exact_geo
     gentle = Simulation(Scene(gravity=(0, 0, 0)).add_particles(
         sand(400), D, [[0, 0, 0], [1.0 * D, 0, 0]], velocities=[[0.05, 0, 0], [-0.05, 0, 0]]), dt=1e-5)
     assert gentle.run(2000, chunk=1000, log=logs.append)["out_of_range"].sum() == 0
+    assert gentle.capacity["fallback"] == 0 and not host_calls()
 
 
 def test_servo_wall_holds_its_target_stress_and_a_removed_wall_lets_go():
@@ -529,9 +539,8 @@ def test_shipped_packings_are_the_cache_entries_of_their_inputs():
     import json
 
     from jaxdem.scenes.packed import SHIPPED, packed_grains
-
     files = sorted(SHIPPED.glob("packed_*.npz"))
-    assert len(files) >= 2
+    assert len(files) >= 3
     for f in files:
         z = np.load(f)
         key = json.loads(str(z["key"]))
@@ -539,8 +548,31 @@ def test_shipped_packings_are_the_cache_entries_of_their_inputs():
         x, side = z["x"], float(z["side"])
         assert x.shape == (key["n"], 3) and z["q"].shape == (key["n"], 4) and side == key["side"]
         assert np.all((x[:, :2] > 0) & (x[:, :2] < side)) and 0 < x[:, 2].min() < key["d_eq"]
-        got = packed_grains(n=key["n"], side=side, d_eq=key["d_eq"], log=lambda *_: None)
+        got = packed_grains(n=key["n"], side=side, d_eq=key["d_eq"], log=lambda *_: None,
+                            grain=key.get("grain", "sand"))
         assert Path(got["path"]) == f and np.array_equal(got["x"], x)
+
+
+def test_elongated_grains_start_inside_the_box_without_overlapping():
+    """Grains other than sand start stacked in columns with random orientations: inside the
+    box, above its floor, and no two of them overlapping, by manifold3d's Boolean intersection
+    of the posed meshes (the placement asks the project's exact contact instead; without that
+    check this placement overlaps by 7 % of a grain's volume)."""
+    import manifold3d as m3
+
+    from jaxdem.scenes.packed import _placed_grains
+    from jaxdem.shapes import bolt
+
+    grain, d, side, n = bolt(1000), 0.01, 0.04, 27
+    x, q = _placed_grains(n, grain, d, side, np.random.default_rng(3))
+    posed = [x[i] + d * grain.vertices @ np.asarray(quat_to_matrix(q[i])).T for i in range(n)]
+    meshes = [m3.Manifold(m3.Mesh(vert_properties=np.asarray(v, np.float32),
+                                  tri_verts=grain.faces.astype(np.uint32))) for v in posed]
+    assert all(v[:, :2].min() > 0 and v[:, :2].max() < side and v[:, 2].min() > 0 for v in posed)
+    assert np.allclose(np.linalg.norm(q, axis=1), 1.0) and len({tuple(r) for r in q}) == n
+    worst = max((meshes[i] ^ meshes[j]).volume() for i in range(n) for j in range(i))
+    assert worst == 0.0
+    assert x[:, 2].max() > 2 * d  # stacked: nine columns of three in a 4 cm box
 
 
 @pytest.mark.slow

@@ -154,6 +154,25 @@ def test_cli_bench_fidelity_on_the_packed_state(capsys):
     assert 0 < m["flag_error"] < 0.2 and 0.01 < m["force_error"] < 2
 
 
+def test_cli_bench_fidelity_audits_bolt_nets_on_a_packing_of_bolts(capsys):
+    """Nets of another grain are audited on a packing of that grain (the shipped 40 bolts):
+    every candidate counted once, the bands adding up, the nets erring; the sand states are
+    refused for them, naming the state that exists."""
+    import json
+
+    from jaxdem.cli import main
+
+    args = ["bench", "fidelity", "--nets", "bolt", "--n", "40", "--side", "0.04", "--json"]
+    assert main([*args, "--state", "packed"]) == 0
+    m = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert m["state"] == "packed" and m["n"] == 40 and m["nets"] == "bolt" and m["contacts"] > 40
+    assert m["candidates"] == m["pp"]["candidates"] + m["pb"]["candidates"]
+    assert sum(b["contacts"] for b in m["bands"]) == m["contacts"]
+    assert 0 < m["flag_error"] < 0.2 and 0.01 < m["force_error"] < 2
+    assert main([*args, "--state", "settled"]) == 2
+    assert "use --state packed" in capsys.readouterr().err
+
+
 def test_cli_bench_fidelity_audits_the_quadrature_backend(capsys):
     """`jaxdem bench fidelity --backend quadrature` on the small cached packing: the ray
     quadrature's normal forces are within 6 % of manifold3d's (the sand-fast nets': 0.88 on

@@ -304,7 +304,10 @@ class PotentialPair:
 @dataclass(frozen=True)
 class FallbackPair:
     """A kernel whose rows beyond its range (`deep`) or unsure go to another kernel (exact):
-    the secondary runs on the primary's buffer rows, in steps that have such rows only."""
+    those rows are compacted into its `fallback` buffer and the secondary runs on them, in steps
+    that have such rows only. The buffer starts empty, and a program with an empty one holds
+    no host call (so JAX's persistent cache keeps it); the first step with such a row overflows
+    it and is run again with the secondary."""
 
     primary: Any
     secondary: Any
@@ -319,21 +322,37 @@ class FallbackPair:
     def twists(self) -> bool:
         return getattr(self.primary, "twists", False)
 
+    @property
+    def limits(self) -> dict[str, int]:
+        """First size of the fallback buffer: none (a set-up that needs it grows it)."""
+        return {"fallback": 0}
+
     def __post_init__(self):
-        object.__setattr__(self, "buffers", self.primary.buffers)
+        object.__setattr__(self, "buffers", self.primary.buffers + ("fallback",))
 
     def rows(self, params, b: PairBatch, caps) -> tuple[Geometry, dict]:
         g, stats = self.primary.rows(params, b, caps)
         unsure = stats.pop("_unsure_rows")
         rows = g.live & (b.deep[g.src] | unsure)
-        sub = PairBatch(mask=rows, kind=b.kind[g.src], x_a=b.x_a[g.src], q_a=b.q_a[g.src],
-                        x_b=b.x_b[g.src], q_b=b.q_b[g.src], d_a=b.d_a[g.src], d_b=b.d_b[g.src],
-                        deep=b.deep[g.src])
-        alt = jax.lax.cond(jnp.any(rows), lambda: self.secondary.rows(None, sub, caps)[0],
-                           lambda: jax.tree.map(jnp.zeros_like, g))
-        alt = Geometry(src=g.src, live=alt.live & rows, volume=alt.volume, area=alt.area,
-                       normal=alt.normal, point=alt.point, twist=jnp.zeros_like(g.twist))
-        return g.where(rows, alt), stats
+        name = buffer_name("fallback", self.label)
+        stats[f"need_{name}"] = jnp.sum(rows)
+        if caps[name] == 0:
+            return g, stats
+        slot, at, live = compact(rows, caps[name])
+        src = g.src[at]
+        sub = PairBatch(mask=live, kind=b.kind[src], x_a=b.x_a[src], q_a=b.q_a[src],
+                        x_b=b.x_b[src], q_b=b.q_b[src], d_a=b.d_a[src], d_b=b.d_b[src],
+                        deep=b.deep[src])
+        exact_rows = lambda: self.secondary.rows(None, sub, caps)[0]  # noqa: E731
+        alt = jax.lax.cond(jnp.any(live), exact_rows, lambda: jax.tree.map(
+            lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(exact_rows)))
+        def scatter(a):  # the buffer's rows back onto the primary's (padding slots dropped)
+            return jnp.zeros((g.rows,) + a.shape[1:], a.dtype).at[slot].set(a, mode="drop")
+        done = scatter(live)
+        full = Geometry(src=g.src, live=scatter(alt.live & live), volume=scatter(alt.volume),
+                        area=scatter(alt.area), normal=scatter(alt.normal),
+                        point=scatter(alt.point), twist=jnp.zeros_like(g.twist))
+        return g.where(done, full), stats
 
 
 # ---- wall kernels -----------------------------------------------------------------------------

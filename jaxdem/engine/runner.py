@@ -85,10 +85,12 @@ class Simulation:
             slots = 1 if self.nbrs is None else int(self.nbrs.idx.shape[1])
             full = self.model.full_sizes(slots)
             given = dict(capacity or {})
-            # an evaluation at full size (exact whatever the capacities), which sizes them
+            # an evaluation at full size (exact whatever the capacities), which sizes them; a
+            # buffer that starts empty (full size 0: the exact fallback's) stays so until needed
             self.state, self.rows, need = self._evaluate_sized(self.state, full)
             self.capacity = {k: max(int(given[k]), need[k]) if k in given else
-                             _bucket(int(1.15 * need[k]) + 16) for k in full}
+                             0 if full[k] == need[k] == 0 else _bucket(int(1.15 * need[k]) + 16)
+                             for k in full}
         speed = float(np.max(np.linalg.norm(np.asarray(self.state.v), axis=1)))
         est = critical_dt(self.model, speed=speed)
         if dt > est:
