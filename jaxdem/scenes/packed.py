@@ -5,9 +5,9 @@ Sand grains (the default) are made in two passes, both with this engine (at 1 cm
 are scaled): spheres of d_eq rain into the box under gravity (analytic sphere backend, light
 damping, cheap), then sand grains with uniform random orientations replace them and settle
 under gravity with the shipped neural nets. Another grain with shipped nets of its name (bolt,
-sphere) starts instead from a loose lattice with random orientations, each placed where exact
-geometry finds no overlap (touching spheres would make elongated grains overlap deeply), and
-settles under gravity with those nets. Positions and quaternions are cached in
+sphere) starts instead stacked in loose columns with random orientations, each raised until
+exact geometry finds no overlap (touching spheres would make elongated grains overlap deeply),
+and falls and settles under gravity with those nets. Positions and quaternions are cached in
 an .npz keyed by every input (written atomically); the mesh resolution is not part of the key,
 so the 400- and 5000-vertex benchmarks share one packing of the same grain. The packings the
 benchmarks and tests use (60 grains in a 4 cm box, 2400 in the paper's 10 cm box) are shipped
