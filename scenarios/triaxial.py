@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 from pathlib import Path
 
 import jax
@@ -25,6 +24,7 @@ import numpy as np
 
 from jaxdem import analysis
 from jaxdem.compare import write_curves
+from jaxdem.engine.checkpoint import save_leg
 from jaxdem.scenes import register_scene
 from .common import KT, RHO, Recorder, add_grains, atomic_json, config, contact_summary, \
     grain_species, lattice, lattice_spacing, plot_series, presize, scenario_nets, \
@@ -216,12 +216,7 @@ def exact_sheared(base: Path, threads: int = 2, log=print) -> Path:
         _sheared_on(sim, cfg)
         while (done := int(sim.state.step) - start) < EXACT_STEPS:
             sim.run(min(EXACT_LEG, EXACT_STEPS - done), log=lambda *_: None)
-            folder.mkdir(exist_ok=True)
-            sim.save(folder / ".checkpoint.tmp")
-            if (folder / "checkpoint").exists():
-                os.replace(folder / "checkpoint", folder / ".checkpoint.old")
-            os.replace(folder / ".checkpoint.tmp", folder / "checkpoint")
-            shutil.rmtree(folder / ".checkpoint.old", ignore_errors=True)
+            save_leg(sim, folder)
             log(f"sheared on under exact geometry: {int(sim.state.step) - start} of "
                 f"{EXACT_STEPS} steps, mean speed "
                 f"{np.mean(np.linalg.norm(np.asarray(sim.state.v), axis=1)):.3g} m/s")

@@ -576,6 +576,24 @@ def test_elongated_grains_start_inside_the_box_without_overlapping():
 
 
 @pytest.mark.slow
+def test_settling_in_legs_resumes_where_an_uninterrupted_run_ends(tmp_path):
+    """A packing's settling checkpointed after each run of 1000 steps: stopped after one and
+    called again, it resumes from the checkpoint and ends where two runs in one call end."""
+    from jaxdem.scenes.packed import _settle_grains
+
+    k = np.arange(8)
+    x = np.c_[(k % 2 + 0.5) * 0.0105, (k // 2 % 2 + 0.5) * 0.0105, (k // 4 + 0.5) * 0.0105]
+    q = np.tile([1.0, 0.0, 0.0, 0.0], (8, 1))
+    logs = []
+    whole = _settle_grains(x, q, 0.01, 0.025, logs.append, chunks=2)
+    _settle_grains(x, q, 0.01, 0.025, logs.append, chunks=1, folder=tmp_path)
+    again = _settle_grains(x, q, 0.01, 0.025, logs.append, chunks=2, folder=tmp_path)
+    assert any("resumed at t = 0.010 s" in m for m in logs)
+    for a, b in zip(again, whole):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
+
+
+@pytest.mark.slow
 def test_a_packing_not_shipped_is_made_settled_and_cached(tmp_path, monkeypatch):
     """Spheres rain into the box, grains replace them and settle under the sand nets; the
     result is written to the cache once and read back from it."""

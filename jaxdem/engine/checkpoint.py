@@ -34,6 +34,21 @@ def save(sim, path) -> None:
     os.replace(tmp, path / "sim.json")
 
 
+def save_leg(sim, folder) -> Path:
+    """`save` into folder/checkpoint, swapped in only once complete (an interrupted write keeps
+    the last leg's checkpoint), for runs made in resumable legs; returns the checkpoint."""
+    import shutil
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    save(sim, folder / ".checkpoint.tmp")
+    if (folder / "checkpoint").exists():
+        os.replace(folder / "checkpoint", folder / ".checkpoint.old")
+    os.replace(folder / ".checkpoint.tmp", folder / "checkpoint")
+    shutil.rmtree(folder / ".checkpoint.old", ignore_errors=True)
+    return folder / "checkpoint"
+
+
 def restore(sim, path) -> None:
     """Load a State saved by `save` from a Simulation of the same scene."""
     import orbax.checkpoint as ocp

@@ -119,25 +119,32 @@ def _placed_grains(n: int, grain: Shape, d_eq: float, side: float,
 
 
 def _settle_grains(x: np.ndarray, q: np.ndarray, d_eq: float, side: float, log,
-                   grain: str = "sand", chunks: int = 10) -> tuple:
+                   grain: str = "sand", chunks: int = 10, folder: Path | None = None) -> tuple:
     """Grains at x, q relaxed and settled under gravity with the shipped nets of the grain's
     name (`sand`, the paper's tier: the cached packing is the one every benchmark state starts
     from), at most `chunks` runs of 1000 steps, until the fastest grain is under 2 cm/s. Sand
     starts at the rained spheres' centres (touching spheres make overlapping grains, within
-    the nets' range)."""
+    the nets' range). With `folder`, each run's end is checkpointed there and a call that finds
+    a checkpoint resumes from it."""
     from ..engine import Simulation
+    from ..engine.checkpoint import save_leg
     from ..nets import pretrained
 
     nets = pretrained(grain)
     sc = _box_scene(side, 10 * side)
     sc.add_particles(sand(400) if grain == "sand" else nets.shape, d_eq, x, q)
     sim = Simulation(sc, dt=1e-5, nets=nets)
-    for _ in range(chunks):
+    if folder is not None and (folder / "checkpoint" / "sim.json").exists():
+        sim.restore(folder / "checkpoint")
+        log(f"grains: resumed at t = {float(sim.state.t):.3f} s from {folder}")
+    while int(sim.state.step) < 1000 * chunks:
+        if int(sim.state.step) and np.linalg.norm(np.asarray(sim.state.v), axis=1).max() < 0.02:
+            break
         out = sim.run(1000, chunk=1000, log=log, work=10 * 1000 * len(x))
         log(f"grains: t = {float(sim.state.t):.3f} s, max speed {out['max_speed'][-1]:.2e} m/s, "
             f"{out['contacts_pp'][-1] / len(x):.2f} contacts per grain")
-        if out["max_speed"][-1] < 0.02:
-            break
+        if folder is not None:
+            save_leg(sim, folder)
     return np.asarray(sim.state.x), np.asarray(sim.state.q)
 
 
@@ -174,13 +181,16 @@ def packed_grains(n: int = 2400, d_eq: float = 0.01, side: float = 0.1, seed: in
         if grain == "sand":
             x, q = _settle_grains(_rain_spheres(n, d_eq, side, rng, log),
                                   random_quaternions(rng, n), d_eq, side, log)
-        else:
+        else:  # long (an hour for 1000 bolts): made in legs that resume
+            legs = cache_dir() / f"{path.stem}.legs"
             x, q = _settle_grains(*_placed_grains(n, grain_shape(grain), d_eq, side, rng), d_eq,
-                                  side, log, grain=grain, chunks=200)
+                                  side, log, grain=grain, chunks=200, folder=legs)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")  # processes making it at once do not clash
     np.savez(tmp, x=x, q=q, side=side, key=key)
     os.replace(tmp, path)
+    if grain != "sand":
+        shutil.rmtree(legs, ignore_errors=True)
     return {"x": x, "q": q, "side": side, "path": str(path)}
 
 

@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 from ..cache import cache_dir
+from ..engine.checkpoint import save_leg
 from .packed import packed_grains, packed_simulation
 from .registry import register_scene
 
@@ -119,25 +120,14 @@ def settle(folder: Path, n: int = 2400, d_eq: float = 0.01, side: float = 0.1,
             at_rest = row["mean_speed"] < REST
             prog = {"key": key, "legs": prog["legs"] + [row], "at_rest": at_rest,
                     "done": at_rest or row["t"] >= T_MAX - 0.5 * dt}
-            tmp = folder / ".checkpoint.tmp"
-            sim.save(tmp)
-            if (folder / "checkpoint").exists():
-                os.replace(folder / "checkpoint", folder / ".checkpoint.old")
-            os.replace(tmp, folder / "checkpoint")
+            save_leg(sim, folder)
             _write_json(folder / "progress.json", prog)
-            _remove(folder / ".checkpoint.old")
             log(f"settled: t = {row['t']:.4f} s, max speed {row['max_speed']:.3g} m/s, mean "
                 f"{row['mean_speed']:.3g} m/s, {row['refreshed_per_step']:.0f} Booleans a step, "
                 f"{row['cundall']:.3g} Cundall")
             if prog["done"] or (hours is not None and time.perf_counter() - start > 3600 * hours):
                 break
     return prog
-
-
-def _remove(path: Path) -> None:
-    import shutil
-
-    shutil.rmtree(path, ignore_errors=True)
 
 
 def settled_simulation(backend: str, n: int = 2400, vertices: int = 400, threads: int = 2,
