@@ -27,10 +27,10 @@ STATES = {"packed": "the cached packing of 2400 grains at rest under the nets th
 GRAINS = {
     "sand": ("fidelity", "The nets against exact geometry on dense states", STATES, None),
     "bolt": ("fidelity-bolt", "The bolt nets against exact geometry on a packing at rest",
-             {"packed": "1000 bolts (1 cm) stacked in columns with random orientations in a "
-                        "0.07 m box, fallen and settled under the `bolt` nets until the fastest "
-                        "was below 2 cm/s (`jaxdem.scenes.packed`): a bed about as high as the "
-                        "sand packing's"}, (1000, 0.07)),
+             {"packed": "the shipped packing of 40 bolts (1 cm) in a 0.04 m box: stacked in "
+                        "columns with random orientations, fallen and settled under the `bolt` "
+                        "nets until the fastest was below 2 cm/s (`jaxdem.scenes.packed`); a bed "
+                        "about 3 cm deep, a seventh of the sand packing's"}, (40, 0.04)),
 }
 
 
