@@ -23,9 +23,9 @@ from typing import Any
 
 from ..shapes import Shape
 from . import neural, quadrature_kernels  # noqa: F401  (quadrature_kernels registers its backends)
-from .kernels import (KERNELS, ExactPair, ExactWall, FallbackPair, FallbackWall, HybridPair,
-                      IncrementalExact, NeuralPair, NeuralWall, PotentialPair, SpherePair,
-                      SphereWall)
+from .fallback import FallbackPair, FallbackWall
+from .kernels import (KERNELS, ExactPair, ExactWall, HybridPair, IncrementalExact, NeuralPair,
+                      NeuralWall, PotentialPair, SpherePair, SphereWall)
 
 BUILT_IN = ("auto", "neural", "exact", "hybrid")
 
