@@ -589,6 +589,7 @@ def test_settling_in_legs_resumes_where_an_uninterrupted_run_ends(tmp_path):
     _settle_grains(x, q, 0.01, 0.025, logs.append, chunks=1, folder=tmp_path)
     again = _settle_grains(x, q, 0.01, 0.025, logs.append, chunks=2, folder=tmp_path)
     assert any("resumed at t = 0.010 s" in m for m in logs)
+    assert sum("grains: t = 0.020 s" in m for m in logs) == 2  # the resumed call ran its leg
     for a, b in zip(again, whole):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
 
