@@ -8,7 +8,9 @@ on a packing of bolts (their own section).
     python benchmarks/fidelity.py --json out/fidelity.json --out docs/BENCHMARKS.md \
         [--nets sand sand-fast sand-potential] [--states packed settled collapse triaxial]
     python benchmarks/fidelity.py --grain bolt --json out/fidelity_bolt.json \
-        --out docs/BENCHMARKS.md --nets bolt bolt-wide
+        --out docs/BENCHMARKS.md --nets bolt bolt-wide --backends quadrature
+
+`--backends`: pure-JAX backends audited beside the nets, on the grain of the first nets.
 """
 
 from __future__ import annotations
@@ -61,6 +63,8 @@ def main() -> int:
                     help="default: packed and settled, those the grain has")
     ap.add_argument("--grain", default="sand", choices=list(GRAINS),
                     help="the grain whose nets are audited, and so the section written")
+    ap.add_argument("--backends", nargs="*", default=[], choices=["quadrature", "quadrature_fast"],
+                    help="pure-JAX backends audited beside the nets (on the first nets' grain)")
     add_results_args(ap)
     args = ap.parse_args()
     mark, _, states, packing = GRAINS[args.grain]
@@ -74,6 +78,11 @@ def main() -> int:
             keep(results, f"{nets}/{state}", lambda: jaxdem_bench(
                 "fidelity", "--nets", nets, "--state", state, "--threads", str(args.threads),
                 *size), args.json, lambda r: {k: v for k, v in r.items() if k != "bands"})
+        for backend in args.backends:
+            keep(results, f"{backend}/{state}", lambda: jaxdem_bench(
+                "fidelity", "--backend", backend, "--nets", args.nets[0], "--state", state,
+                "--threads", str(args.threads), *size), args.json,
+                lambda r: {k: v for k, v in r.items() if k != "bands"})
     write_results(args.out, results, lambda r, c: render(r, c, args.grain),
                   f"<!-- {mark}:start -->", f"<!-- {mark}:end -->")
     return 0

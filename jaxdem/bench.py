@@ -241,14 +241,14 @@ def fidelity(nets: str = "sand", state: str = "settled", threads: int | None = N
 
 
 def nets_grain(nets: str, backend: str = "neural") -> str:
-    """The grain a fidelity audit packs for `nets`: "sand" for sand's mesh (the cached sand
-    packings, and any backend but the nets), else the name of the shipped nets of that mesh's
-    name (`jaxdem.scenes.packed.grain_shape`)."""
+    """The grain a fidelity audit packs for `nets` (for another backend, the grain of those
+    nets): "sand" for sand's mesh (the cached sand packings), else the name of the shipped nets
+    of that mesh's name (`jaxdem.scenes.packed.grain_shape`)."""
     from .nets import load_nets
     from .scenes.packed import grain_shape
     from .shapes import sand
 
-    shape = load_nets(nets).shape if backend == "neural" else sand(400)
+    shape = load_nets(nets).shape
     if shape.same_mesh(sand(400)):
         return "sand"
     if not grain_shape(shape.name).same_mesh(shape):

@@ -44,13 +44,16 @@ Array = jax.Array
 class Rays:
     """The quadrature's resolution: coarse x coarse rays over a cap of at least `half_angle`
     degrees about the centre line, fine x fine over the lens found, `newton` steps for where a
-    ray enters B, and the direction table's cells per cube-face edge."""
+    ray enters B, and the direction table's cells per cube-face edge; `from_surface`: Newton
+    starts on A's surface instead of on a sphere about B's centroid (which, for an elongated
+    or flat B, starts rays far from B's surface: parts of grains)."""
 
     coarse: int = 7
     fine: int = 16
     half_angle: float = 25.0
     newton: int = 2
     table: int = 96
+    from_surface: bool = False  # Newton for the entry into B starts on A's surface
 
     def __post_init__(self):
         for name in ("coarse", "fine", "newton", "table"):
@@ -76,6 +79,17 @@ def rho_table(shape, n: int, scale: float = 1.0) -> np.ndarray:
 
     with jax.ensure_compile_time_eval():  # a table asked for while a step is traced
         table = direction_table(shape.vertices, shape.faces, n)
+    return (table[..., :1] * scale).astype(np.float32)
+
+
+@lru_cache(maxsize=32)
+def part_rho_table(part, n: int, scale: float = 1.0) -> np.ndarray:
+    """`rho_table` of a star-shaped part of a grain (`jaxdem.shapes.parts.Part`) about its own
+    centroid, at `scale` times its size."""
+    from ..nets.features import direction_table
+
+    with jax.ensure_compile_time_eval():
+        table = direction_table(part.vertices, part.faces, n)
     return (table[..., :1] * scale).astype(np.float32)
 
 
@@ -160,13 +174,14 @@ def _sphere_guess(ra: Array, rays: Array, rel: Array, rot: Array, table_b: Array
 
 
 def entry(rays: Array, rel: Array, rot: Array, table_a: Array, table_b: Array,
-          steps: int) -> tuple[Array, Array, Array]:
+          steps: int, from_surface: bool = False) -> tuple[Array, Array, Array]:
     """(rho_A, t_B, df) along rays (…, k, 3) from A's centroid, B at rel with rotation rot:
-    where each ray crosses A's surface and enters B (Newton on f from `_sphere_guess`, steps
-    capped at STEP_MAX; a ray that misses B runs off beyond rho_A), and f's gradient there,
-    which gives t_B's derivatives in B's pose."""
+    where each ray crosses A's surface and enters B (Newton on f from `_sphere_guess`, or with
+    `from_surface` from A's surface point on the ray, steps capped at STEP_MAX; a ray that
+    misses B runs off beyond rho_A), and f's gradient there, which gives t_B's derivatives in
+    B's pose."""
     ra = lookup_rho(table_a, rays)
-    t = _sphere_guess(ra, rays, rel, rot, table_b)
+    t = ra if from_surface else _sphere_guess(ra, rays, rel, rot, table_b)
     for _ in range(steps):
         val, df = _into_b(t, rays, rel, rot, table_b)
         t = t + jnp.clip(-val / _slope(df, rays), -STEP_MAX, STEP_MAX)
@@ -175,11 +190,11 @@ def entry(rays: Array, rel: Array, rot: Array, table_a: Array, table_b: Array,
 
 
 def _integral(rays: Array, w: Array, rel: Array, rot: Array, table_a: Array, table_b: Array,
-              steps: int) -> tuple[Array, Array, Array]:
+              steps: int, from_surface: bool = False) -> tuple[Array, Array, Array]:
     """(V, S = dV/dp, G = dV/dtheta) of one grid of rays. With y = t u - p the ray's entry point
     relative to B's centroid, f's derivatives are df/dt = df . u, df/dp = -df and
     df/dtheta = df x y, so dt = -(df/dq) dq / (df/dt)."""
-    ra, t, df = entry(rays, rel, rot, table_a, table_b, steps)
+    ra, t, df = entry(rays, rel, rot, table_a, table_b, steps, from_surface)
     inside = ra > t
     tp = jnp.maximum(t, 0.0)
     dv = jnp.where(inside, (ra ** 3 - tp ** 3) / 3.0, 0.0)
@@ -223,6 +238,33 @@ def lens(rel: Array, rot: Array, table_a: Array, table_b: Array,
     return centre, half, jnp.max(gap, -1) > -NEAR
 
 
+def vertex_lens(rel: Array, rot: Array, verts_a: Array, verts_b: Array, table_a: Array,
+                table_b: Array, rays: Rays) -> tuple[Array, Array, Array]:
+    """`lens` from the meshes' vertices instead of a cap about the centre line, for parts of
+    grains (elongated or flat, whose lens may lie far off that line): the vertices of each
+    within NEAR of being inside the other give the lens's mean direction from A's centroid and
+    its extent about it (plus a coarse cell of margin); no such vertex, no contact near."""
+    pb = jnp.einsum("...ij,kj->...ki", rot, verts_b) + rel[..., None, :]  # B's, in A's frame
+    wa = jnp.einsum("...ki,...ij->...kj", verts_a - rel[..., None, :], rot)  # A's, in B's frame
+    in_a = jnp.linalg.norm(pb, axis=-1) - lookup_rho(table_a, pb) < NEAR
+    in_b = jnp.linalg.norm(wa, axis=-1) - lookup_rho(table_b, wa) < NEAR
+    pts = jnp.concatenate([pb, jnp.broadcast_to(verts_a, wa.shape)], -2)
+    near = jnp.concatenate([in_a, in_b], -1)
+    d = pts / jnp.linalg.norm(pts, axis=-1, keepdims=True)
+    centre = jnp.einsum("...k,...ki->...i", near.astype(d.dtype), d)
+    any_near = jnp.any(near, -1)
+    centre = jnp.where(any_near[..., None], centre, rel)
+    centre = centre / jnp.linalg.norm(centre, axis=-1, keepdims=True)
+    e1, e2 = _frame(centre)
+    along = jnp.einsum("...ki,...i->...k", d, centre)
+    offset = jnp.maximum(jnp.abs(jnp.einsum("...ki,...i->...k", d, e1)),
+                         jnp.abs(jnp.einsum("...ki,...i->...k", d, e2))) / jnp.maximum(along, 0.1)
+    cell = 2.0 * np.tan(np.radians(rays.half_angle)) / rays.coarse
+    half = jnp.minimum(jnp.max(jnp.where(near, offset, 0.0), -1) * LENS_MARGIN + cell,
+                       np.tan(np.radians(CAP_MAX)))
+    return centre, half, any_near
+
+
 def fields(pose: Array, centre: Array, half: Array, table_a: Array, table_b: Array,
            rays: Rays) -> dict[str, Array]:
     """Contact fields in A's unit frame of poses (M, 7) (B's position in A's unit frame and
@@ -233,7 +275,7 @@ def fields(pose: Array, centre: Array, half: Array, table_a: Array, table_b: Arr
     rel = pose[:, :3]
     rot = quat_to_matrix(pose[:, 3:7] / jnp.linalg.norm(pose[:, 3:7], axis=-1, keepdims=True))
     r, w = grid(centre, half, rays.fine)
-    v, S, G = _integral(r, w, rel, rot, table_a, table_b, rays.newton)
+    v, S, G = _integral(r, w, rel, rot, table_a, table_b, rays.newton, rays.from_surface)
     area = safe_norm(S)  # zero for a non-contact, with a finite derivative there
     ok = area > 0
     a2 = jnp.where(ok, area ** 2, 1.0)[:, None]
